@@ -1,0 +1,1 @@
+"""MJCF models and textures of the custom tasks (installed as dreaming_cli.assets)."""

@@ -1,0 +1,1 @@
+"""dreaming_cli/agent"""

@@ -1,0 +1,185 @@
+"""The agent: world model + one representation objective + behaviour learner (+ probe decoder).
+
+`act` is the policy; `update` is one gradient step of every part, top to bottom:
+world model (objective.loss), probe decoder on detached features, actor, value.
+"""
+from __future__ import annotations
+
+import contextlib
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import nn
+
+from dreaming_cli.agent.behavior import Behavior, frozen
+from dreaming_cli.agent.networks import Decoder
+from dreaming_cli.agent.objectives import (
+    DreamingObjective, Objective, ReconstructionObjective, StateNCEObjective,
+)
+from dreaming_cli.agent.objectives.reconstruction import image_nll
+from dreaming_cli.agent.rssm import State
+from dreaming_cli.agent.world_model import Batch, WorldModel
+from dreaming_cli.config import Config
+
+
+class NonFiniteLossError(RuntimeError):
+    """A loss term became NaN or inf; nothing was stepped with it."""
+
+    def __init__(self, terms: list[str]):
+        super().__init__(f"non-finite loss term(s): {', '.join(terms)}")
+        self.terms = terms
+
+
+class PolicyState(NamedTuple):
+    latent: State
+    action: torch.Tensor
+
+
+class Agent(nn.Module):
+    def __init__(
+        self, *, world_model: WorldModel, objective: Objective, behavior: Behavior,
+        probe: Decoder | None, model_lr: float, actor_lr: float, value_lr: float,
+        probe_lr: float, eps: float, grad_clip: float, expl_noise: float, amp: bool = False,
+    ):
+        super().__init__()
+        self.world_model, self.objective, self.behavior, self.probe = (
+            world_model, objective, behavior, probe)
+        self.grad_clip, self.expl_noise, self.amp = grad_clip, expl_noise, amp
+        model_params = list(world_model.parameters()) + list(objective.parameters())
+        adam = lambda params, lr: torch.optim.Adam(params, lr=lr, eps=eps)  # noqa: E731
+        self.optimizers = {
+            "model": adam(model_params, model_lr),
+            "actor": adam(behavior.actor.parameters(), actor_lr),
+            "value": adam(behavior.value.parameters(), value_lr),
+        }
+        if probe is not None:
+            self.optimizers["probe"] = adam(probe.parameters(), probe_lr)
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.parameters()).device
+
+    @property
+    def action_dim(self) -> int:
+        return self.behavior.actor.net[-1].out_features // 2
+
+    # ---- acting -------------------------------------------------------------------------
+    @torch.no_grad()
+    def act(
+        self, image: np.ndarray, state: PolicyState | None, *, explore: bool
+    ) -> tuple[np.ndarray, PolicyState]:
+        """image uint8 (N, H, W, 3) -> action (N, A) in [-1, 1]; mean action unless exploring."""
+        obs = torch.as_tensor(image, device=self.device)
+        if state is None:
+            latent = self.world_model.rssm.initial(obs.shape[0], self.device)
+            state = PolicyState(latent, torch.zeros(obs.shape[0], self.action_dim, device=self.device))
+        embed = self.world_model.encoder(self.objective.act_view(obs))
+        latent, _ = self.world_model.rssm.obs_step(state.latent, state.action, embed)
+        if explore:
+            action = self.behavior.actor(latent.feat).sample()
+            action = (action + self.expl_noise * torch.randn_like(action)).clamp(-1, 1)
+        else:
+            action = self.behavior.actor.mode(latent.feat)
+        return action.cpu().numpy(), PolicyState(latent, action)
+
+    # ---- learning -----------------------------------------------------------------------
+    def _autocast(self):
+        if self.amp and self.device.type == "cuda":
+            return torch.autocast("cuda", dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    def _step(self, name: str, loss: torch.Tensor) -> torch.Tensor:
+        opt = self.optimizers[name]
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        params = [p for group in opt.param_groups for p in group["params"]]
+        norm = nn.utils.clip_grad_norm_(params, self.grad_clip)
+        opt.step()
+        return norm
+
+    @staticmethod
+    def _check_finite(metrics: dict[str, torch.Tensor]) -> None:
+        """One device sync per call: refuse to step on a NaN/inf, and name the culprits."""
+        values = torch.stack([v.detach().float() for v in metrics.values()])
+        finite = torch.isfinite(values)
+        if not bool(finite.all()):
+            raise NonFiniteLossError([k for k, ok in zip(metrics, finite.tolist()) if not ok])
+
+    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        with self._autocast():
+            model_loss, metrics, post, filtered = self.objective.loss(self.world_model, batch)
+        self._check_finite(metrics)
+        metrics["grad/model"] = self._step("model", model_loss)
+        if self.probe is not None:
+            with self._autocast():
+                probe_loss = image_nll(self.probe, post.feat.detach(), filtered.detach())
+            metrics["loss/probe"] = probe_loss.detach()
+            metrics["grad/probe"] = self._step("probe", probe_loss)
+        start = post.detach().map(lambda x: x.reshape(-1, x.shape[-1]))
+        with frozen(self.world_model, self.behavior.value), self._autocast():
+            actor_loss, feat, returns, weight = self.behavior.actor_loss(
+                self.world_model.rssm, self.world_model.reward, start)
+        with self._autocast():
+            value_loss = self.behavior.value_loss(feat, returns, weight)
+        self._check_finite({"loss/actor": actor_loss, "loss/value": value_loss})
+        metrics["grad/actor"] = self._step("actor", actor_loss)
+        metrics["grad/value"] = self._step("value", value_loss)
+        metrics.update({
+            "loss/actor": actor_loss, "loss/value": value_loss,
+            "imagine/return": returns.mean(), "imagine/action_std": self._action_std(feat),
+        })
+        return {k: v.detach().float() for k, v in metrics.items()}
+
+    def _action_std(self, feat: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return self.behavior.actor._params(feat[0].detach())[1].mean()
+
+    # ---- persistence --------------------------------------------------------------------
+    def optimizer_state(self) -> dict:
+        return {name: opt.state_dict() for name, opt in self.optimizers.items()}
+
+    def load_optimizer_state(self, state: dict) -> None:
+        for name, opt in self.optimizers.items():
+            opt.load_state_dict(state[name])
+
+
+def build_objective(cfg: Config, *, world_model: WorldModel, action_dim: int) -> Objective:
+    o, m = cfg.objective, cfg.model
+    common = dict(image_size=m.image_size, free_nats=o.free_nats, kl_scale=o.kl_scale,
+                  reward_scale=o.reward_scale)
+    if o.method == "dreaming":
+        return DreamingObjective(
+            feat_dim=world_model.feat_dim, embed_dim=world_model.encoder.out_dim,
+            action_dim=action_dim, overshoot=o.overshoot, contrast_dynamics=o.contrast_dynamics,
+            augment=o.augment, per_frame_crop=o.per_frame_crop,
+            jitter_strength=o.jitter_strength, nce_scale=o.nce_scale, **common)
+    if o.method == "dreamer":
+        return ReconstructionObjective(feat_dim=world_model.feat_dim, cnn_depth=m.cnn_depth,
+                                       image_scale=o.image_scale, **common)
+    return StateNCEObjective(feat_dim=world_model.feat_dim, embed_dim=world_model.encoder.out_dim,
+                             hidden=m.hidden, min_std=m.min_std, nce_scale=o.nce_scale, **common)
+
+
+def build_agent(cfg: Config, *, action_dim: int, device: torch.device | str) -> Agent:
+    """Fills every module's keyword arguments from the config, once."""
+    m, b, opt = cfg.model, cfg.behavior, cfg.optim
+    world_model = WorldModel(
+        action_dim=action_dim, cnn_depth=m.cnn_depth, stoch=m.stoch, deter=m.deter,
+        hidden=m.hidden, min_std=m.min_std, reward_units=m.reward_units,
+        reward_layers=m.reward_layers)
+    objective = build_objective(cfg, world_model=world_model, action_dim=action_dim)
+    behavior = Behavior(
+        feat_dim=world_model.feat_dim, action_dim=action_dim, actor_units=m.actor_units,
+        actor_layers=m.actor_layers, value_units=m.value_units, value_layers=m.value_layers,
+        actor_init_std=m.actor_init_std, actor_min_std=m.actor_min_std,
+        actor_mean_scale=m.actor_mean_scale, horizon=b.horizon, discount=b.discount,
+        lambda_=b.lambda_)
+    has_probe = cfg.objective.probe_decoder and cfg.objective.method != "dreamer"
+    probe = Decoder(feat_dim=world_model.feat_dim, depth=m.cnn_depth) if has_probe else None
+    agent = Agent(
+        world_model=world_model, objective=objective, behavior=behavior, probe=probe,
+        model_lr=opt.model_lr, actor_lr=opt.actor_lr, value_lr=opt.value_lr,
+        probe_lr=opt.probe_lr, eps=opt.eps, grad_clip=opt.grad_clip,
+        expl_noise=cfg.train.expl_noise, amp=cfg.train.amp)
+    return agent.to(device)

@@ -1,0 +1,43 @@
+"""Image preprocessors of SPEC §3.1: random crop, centre crop, colour jitter.
+
+Crops work on uint8 (B, L, H, W, C) batches with one gather, before the float conversion.
+"""
+from __future__ import annotations
+
+import torch
+
+
+def _gather_crop(images: torch.Tensor, top: torch.Tensor, left: torch.Tensor, size: int) -> torch.Tensor:
+    """top/left: (B, L) crop origins -> (B, L, size, size, C)."""
+    batch, length = images.shape[:2]
+    offsets = torch.arange(size, device=images.device)
+    rows = (top[..., None] + offsets)[:, :, :, None]  # B, L, size, 1
+    cols = (left[..., None] + offsets)[:, :, None, :]  # B, L, 1, size
+    b = torch.arange(batch, device=images.device)[:, None, None, None]
+    t = torch.arange(length, device=images.device)[None, :, None, None]
+    return images[b, t, rows, cols]
+
+
+def random_crop(images: torch.Tensor, size: int, *, per_frame: bool = False) -> torch.Tensor:
+    """Random size×size crops, one origin per sequence (or per frame), uniform over the image."""
+    batch, length, height, width = images.shape[:4]
+    shape = (batch, length) if per_frame else (batch, 1)
+    top = torch.randint(0, height - size + 1, shape, device=images.device).expand(batch, length)
+    left = torch.randint(0, width - size + 1, shape, device=images.device).expand(batch, length)
+    return _gather_crop(images, top, left, size)
+
+
+def center_crop(images: torch.Tensor, size: int) -> torch.Tensor:
+    """The crop used for acting and evaluation. Works on any leading shape (..., H, W, C)."""
+    top = (images.shape[-3] - size) // 2
+    left = (images.shape[-2] - size) // 2
+    return images[..., top : top + size, left : left + size, :]
+
+
+def color_jitter(images: torch.Tensor, strength: float) -> torch.Tensor:
+    """Per-sequence brightness and contrast jitter of preprocessed (B, L, C, H, W) float images."""
+    shape = (images.shape[0], 1, 1, 1, 1)
+    brightness = (torch.rand(shape, device=images.device) * 2 - 1) * strength
+    contrast = 1 + (torch.rand(shape, device=images.device) * 2 - 1) * strength
+    mean = images.mean(dim=(-3, -2, -1), keepdim=True)
+    return ((images - mean) * contrast + mean + brightness).clamp(-0.5, 0.5)

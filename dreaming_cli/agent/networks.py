@@ -1,0 +1,107 @@
+"""Encoder, decoder, MLP heads and the actor's distribution (Dreamer v1 architectures, SPEC §2)."""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.distributions import Independent, Normal, TanhTransform, TransformedDistribution
+
+
+def preprocess(images: torch.Tensor) -> torch.Tensor:
+    """uint8 (..., H, W, 3) -> float (..., 3, H, W) in [-0.5, 0.5]."""
+    return images.permute(*range(images.dim() - 3), -1, -3, -2).float() / 255.0 - 0.5
+
+
+class Encoder(nn.Module):
+    """Four 4×4 stride-2 convolutions, depth·(1, 2, 4, 8), ReLU; 64×64 -> 8·depth·2·2 features."""
+
+    def __init__(self, *, depth: int = 32, channels: int = 3):
+        super().__init__()
+        layers, in_ch = [], channels
+        for mult in (1, 2, 4, 8):
+            layers += [nn.Conv2d(in_ch, depth * mult, 4, stride=2), nn.ReLU()]
+            in_ch = depth * mult
+        self.net = nn.Sequential(*layers)
+        self.out_dim = depth * 8 * 2 * 2
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """images: float (..., 3, 64, 64) -> (..., out_dim)."""
+        batch = images.shape[:-3]
+        x = self.net(images.reshape(-1, *images.shape[-3:]))
+        return x.reshape(*batch, -1)
+
+
+class Decoder(nn.Module):
+    """Transposed convolutions with kernels 5, 5, 6, 6 from a 32·depth vector to a 64×64 image mean."""
+
+    def __init__(self, *, feat_dim: int, depth: int = 32, channels: int = 3):
+        super().__init__()
+        self.fc = nn.Linear(feat_dim, 32 * depth)
+        self.net = nn.Sequential(
+            nn.ConvTranspose2d(32 * depth, 4 * depth, 5, stride=2), nn.ReLU(),
+            nn.ConvTranspose2d(4 * depth, 2 * depth, 5, stride=2), nn.ReLU(),
+            nn.ConvTranspose2d(2 * depth, depth, 6, stride=2), nn.ReLU(),
+            nn.ConvTranspose2d(depth, channels, 6, stride=2),
+        )
+
+    def forward(self, feat: torch.Tensor) -> torch.Tensor:
+        """feat (..., feat_dim) -> image mean (..., 3, 64, 64) in preprocessed units."""
+        batch = feat.shape[:-1]
+        x = self.fc(feat.reshape(-1, feat.shape[-1]))
+        x = self.net(x[:, :, None, None])
+        return x.reshape(*batch, *x.shape[1:])
+
+
+def mlp(in_dim: int, out_dim: int, *, units: int, layers: int) -> nn.Sequential:
+    mods: list[nn.Module] = []
+    for _ in range(layers):
+        mods += [nn.Linear(in_dim, units), nn.ELU()]
+        in_dim = units
+    mods.append(nn.Linear(in_dim, out_dim))
+    return nn.Sequential(*mods)
+
+
+class ScalarHead(nn.Module):
+    """MLP whose output is the mean of a unit-variance Normal (reward and value heads)."""
+
+    def __init__(self, in_dim: int, *, units: int, layers: int):
+        super().__init__()
+        self.net = mlp(in_dim, 1, units=units, layers=layers)
+
+    def forward(self, feat: torch.Tensor) -> torch.Tensor:
+        return self.net(feat).squeeze(-1)
+
+
+
+def unit_gaussian_nll(mean: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """−log Normal(target; mean, 1) elementwise, without its constant ½·log 2π."""
+    return 0.5 * (target - mean) ** 2
+
+
+class Actor(nn.Module):
+    """tanh-Normal policy of Dreamer v1: mean scaled by tanh, softplus std offset to `init_std`."""
+
+    def __init__(
+        self, in_dim: int, action_dim: int, *, units: int, layers: int,
+        init_std: float = 5.0, min_std: float = 1e-4, mean_scale: float = 5.0,
+    ):
+        super().__init__()
+        self.net = mlp(in_dim, 2 * action_dim, units=units, layers=layers)
+        self.raw_init_std = math.log(math.exp(init_std) - 1.0)
+        self.min_std = min_std
+        self.mean_scale = mean_scale
+
+    def _params(self, feat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, std = self.net(feat).chunk(2, dim=-1)
+        mean = self.mean_scale * torch.tanh(mean / self.mean_scale)
+        std = nn.functional.softplus(std + self.raw_init_std) + self.min_std
+        return mean, std
+
+    def forward(self, feat: torch.Tensor) -> TransformedDistribution:
+        mean, std = self._params(feat)
+        return Independent(TransformedDistribution(Normal(mean, std), TanhTransform(cache_size=1)), 1)
+
+    def mode(self, feat: torch.Tensor) -> torch.Tensor:
+        """The deterministic action used for evaluation: tanh of the Normal's mean."""
+        return torch.tanh(self._params(feat)[0])

@@ -1,0 +1,49 @@
+"""Dreamer's contrastive objective, eq. (5): J_NCE with a state model q(z | e), plus J_KL.
+
+logit[i, j] = log q(z_i | e_j) over all B·L embeddings of the batch; positives on the diagonal.
+No augmentation, no overshooting: the paper's `Dreamer w/ J_NCE` column.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from dreaming_cli.agent.networks import mlp
+from dreaming_cli.agent.objectives.base import Objective
+from dreaming_cli.agent.rssm import State
+from dreaming_cli.agent.world_model import Batch, WorldModel
+
+
+def gaussian_log_prob_matrix(z: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """(N, D) samples, (M, D) diagonal Gaussians -> (N, M) log densities, via three matmuls."""
+    inv_var = std.pow(-2)
+    quad = z.pow(2) @ inv_var.T - 2 * z @ (mean * inv_var).T + (mean.pow(2) * inv_var).sum(-1)
+    log_norm = std.log().sum(-1) + 0.5 * z.shape[-1] * math.log(2 * math.pi)
+    return -0.5 * quad - log_norm
+
+
+class StateNCEObjective(Objective):
+    def __init__(
+        self, *, feat_dim: int, embed_dim: int, hidden: int, image_size: int, min_std: float = 0.1,
+        free_nats: float = 3.0, kl_scale: float = 1.0, nce_scale: float = 1.0,
+        reward_scale: float = 1.0,
+    ):
+        super().__init__(image_size=image_size, free_nats=free_nats, kl_scale=kl_scale,
+                         reward_scale=reward_scale)
+        self.state_model = mlp(embed_dim, 2 * feat_dim, units=hidden, layers=1)
+        self.min_std = min_std
+        self.nce_scale = nce_scale
+
+    def representation_loss(
+        self, *, world_model: WorldModel, batch: Batch, embed: torch.Tensor, post: State,
+        filtered: torch.Tensor,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        z = post.feat.reshape(-1, post.feat.shape[-1])
+        mean, std = self.state_model(embed.reshape(-1, embed.shape[-1])).chunk(2, -1)
+        std = F.softplus(std) + self.min_std
+        logits = gaussian_log_prob_matrix(z, mean, std)
+        ce = F.cross_entropy(logits, torch.arange(z.shape[0], device=z.device))
+        return self.nce_scale * ce, {"loss/nce": ce}

@@ -1,0 +1,391 @@
+"""Typed configuration: dataclasses with a doc line per field, named presets, `--set` overrides.
+
+The `paper` preset is SPEC.md's defaults (the dataclass defaults). Other presets change only
+the fields they name. A run's merged config is saved in its run directory as `config.json`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+from dreaming_cli.errors import ConfigError
+
+METHODS = ("dreaming", "dreamer", "dreamer-nce")
+AUGMENTS = ("crop", "none", "jitter", "crop+jitter")
+CONTRAST_DYNAMICS = ("linear", "shared")
+
+
+@dataclass
+class EnvConfig:
+    action_repeat: int = 2
+    """Env steps per agent action; rewards are summed over the repeat."""
+    time_limit: int = 1000
+    """Episode length in env steps."""
+    fast_render: bool = False
+    """Render without shadows and reflections (faster, but changes what the agent sees)."""
+    robot: str = "bundled"
+    """UR5 model of the custom tasks: `bundled` (DH-parameter model) or `menagerie` (UR5e)."""
+
+
+@dataclass
+class ModelConfig:
+    image_size: int = 64
+    """Side of the square image the networks see (after cropping)."""
+    cnn_depth: int = 32
+    """Channel multiplier of the encoder and decoder (32·(1,2,4,8))."""
+    deter: int = 200
+    """Size of the RSSM's deterministic GRU state h."""
+    stoch: int = 30
+    """Size of the RSSM's stochastic diagonal-Gaussian state s."""
+    hidden: int = 200
+    """Hidden units of the RSSM's prior and posterior MLPs."""
+    min_std: float = 0.1
+    """Lower bound of the stochastic state's standard deviation."""
+    reward_units: int = 400
+    """Units per layer of the reward head."""
+    reward_layers: int = 2
+    """Layers of the reward head."""
+    value_units: int = 400
+    """Units per layer of the value head."""
+    value_layers: int = 3
+    """Layers of the value head."""
+    actor_units: int = 400
+    """Units per layer of the actor."""
+    actor_layers: int = 4
+    """Layers of the actor."""
+    actor_init_std: float = 5.0
+    """Initial standard deviation of the actor's tanh-Normal (through softplus)."""
+    actor_min_std: float = 1e-4
+    """Lower bound of the actor's standard deviation."""
+    actor_mean_scale: float = 5.0
+    """The actor's pre-tanh mean is mean_scale·tanh(x / mean_scale)."""
+
+
+@dataclass
+class ObjectiveConfig:
+    method: str = "dreaming"
+    """Representation objective: dreaming | dreamer | dreamer-nce."""
+    overshoot: int = 3
+    """K: overshooting distance of J_NCE_k and J_KL_k (dreaming only)."""
+    contrast_dynamics: str = "linear"
+    """Dynamics inside J_NCE_k: `linear` (independent W_z, W_a) or `shared` (the RSSM's GRU prior)."""
+    augment: str = "crop"
+    """Image augmentation of the two preprocessors: crop | none | jitter | crop+jitter."""
+    crop_pad: int = 8
+    """Images are stored at image_size + crop_pad and randomly cropped to image_size."""
+    per_frame_crop: bool = False
+    """One crop origin per frame instead of one per sequence."""
+    jitter_strength: float = 0.2
+    """Brightness/contrast jitter amplitude for the `jitter` augmentations."""
+    free_nats: float = 3.0
+    """KL below this many nats is not penalised (per KL term)."""
+    kl_scale: float = 1.0
+    """Weight of every KL term."""
+    nce_scale: float = 1.0
+    """Weight of every contrastive term."""
+    image_scale: float = 1.0
+    """Weight of the image log-likelihood (dreamer)."""
+    reward_scale: float = 1.0
+    """Weight of the reward log-likelihood."""
+    probe_decoder: bool = True
+    """Train a decoder on detached features for open-loop videos (no gradient reaches the model)."""
+
+
+@dataclass
+class BehaviorConfig:
+    horizon: int = 15
+    """Imagination horizon H."""
+    discount: float = 0.99
+    """γ of the λ-return."""
+    lambda_: float = 0.95
+    """λ of the λ-return."""
+
+
+@dataclass
+class OptimConfig:
+    model_lr: float = 6e-4
+    """Adam learning rate of the world model (encoder, RSSM, reward, decoder, critic W)."""
+    actor_lr: float = 8e-5
+    """Adam learning rate of the actor."""
+    value_lr: float = 8e-5
+    """Adam learning rate of the value head."""
+    probe_lr: float = 6e-4
+    """Adam learning rate of the probe decoder."""
+    eps: float = 1e-4
+    """Adam epsilon."""
+    grad_clip: float = 100.0
+    """Global gradient-norm clip per optimiser."""
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 500_000
+    """Total env steps (action repeat included)."""
+    prefill: int = 5000
+    """Env steps of uniform random actions before training starts."""
+    train_every: int = 1000
+    """Env steps between training phases."""
+    train_steps: int = 100
+    """Gradient updates per training phase."""
+    batch_size: int = 50
+    """Sequences per batch (B)."""
+    seq_len: int = 50
+    """Steps per sequence (L)."""
+    expl_noise: float = 0.3
+    """Std of the additive Gaussian exploration noise on actions."""
+    eval_every: int = 10_000
+    """Env steps between evaluations (mean action, no noise)."""
+    eval_episodes: int = 1
+    """Episodes per periodic evaluation."""
+    final_eval_episodes: int = 10
+    """Episodes of the evaluation after the last step (the paper's 10 consecutive episodes)."""
+    checkpoint_every: int = 10_000
+    """Env steps between checkpoints (one is also written at the end)."""
+    keep_checkpoints: int = 3
+    """Step checkpoints kept on disk besides latest.pt (0 keeps all)."""
+    log_every: int = 1000
+    """Env steps between metric rows."""
+    amp: bool = False
+    """bf16 autocast for the update (CUDA only)."""
+    threads: int = 0
+    """torch intra-op threads (0: torch's default)."""
+
+
+@dataclass
+class Config:
+    task: str = "cartpole-swingup"
+    """Task name (see `dreaming tasks list`)."""
+    seed: int = 0
+    """Seed of the env, the networks and the replay sampling."""
+    device: str = "auto"
+    """cuda | cpu | auto (CUDA when present)."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
+    behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    @property
+    def crops(self) -> bool:
+        return self.objective.method == "dreaming" and "crop" in self.objective.augment
+
+    @property
+    def render_size(self) -> int:
+        """Images are rendered and stored larger than the network input when the objective crops."""
+        return self.model.image_size + (self.objective.crop_pad if self.crops else 0)
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "cpu": {
+        # A small model that learns on 2 CPU cores within an hour.
+        "model.cnn_depth": 16,
+        "model.deter": 100,
+        "model.stoch": 20,
+        "model.hidden": 100,
+        "model.reward_units": 200,
+        "model.value_units": 200,
+        "model.actor_units": 200,
+        "model.value_layers": 2,
+        "model.actor_layers": 3,
+        "train.batch_size": 16,
+        "train.seq_len": 32,
+        "train.prefill": 2000,
+        "train.train_every": 500,
+        "train.train_steps": 25,
+        "train.eval_every": 10_000,
+        "train.checkpoint_every": 10_000,
+        "train.steps": 100_000,
+        "behavior.horizon": 10,
+    },
+    "smoke": {
+        # The whole loop in seconds, for tests.
+        "model.cnn_depth": 4,
+        "model.deter": 16,
+        "model.stoch": 4,
+        "model.hidden": 16,
+        "model.reward_units": 16,
+        "model.value_units": 16,
+        "model.actor_units": 16,
+        "model.reward_layers": 1,
+        "model.value_layers": 1,
+        "model.actor_layers": 1,
+        "env.time_limit": 100,
+        "train.steps": 400,
+        "train.prefill": 200,
+        "train.train_every": 100,
+        "train.train_steps": 2,
+        "train.batch_size": 4,
+        "train.seq_len": 8,
+        "train.eval_every": 200,
+        "train.eval_episodes": 1,
+        "train.final_eval_episodes": 1,
+        "train.checkpoint_every": 200,
+        "train.log_every": 100,
+        "behavior.horizon": 3,
+    },
+}
+
+
+def _section(cfg: Config, dotted: str) -> tuple[Any, str]:
+    parts = dotted.split(".")
+    obj: Any = cfg
+    for name in parts[:-1]:
+        if not dataclasses.is_dataclass(obj) or name not in _field_names(obj):
+            raise ConfigError(f"Unknown config key '{dotted}'. Known keys: {', '.join(all_keys())}")
+        obj = getattr(obj, name)
+    leaf = parts[-1]
+    if not dataclasses.is_dataclass(obj) or leaf not in _field_names(obj) or dataclasses.is_dataclass(
+        getattr(obj, leaf)
+    ):
+        raise ConfigError(f"Unknown config key '{dotted}'. Known keys: {', '.join(all_keys())}")
+    return obj, leaf
+
+
+def _field_names(obj: Any) -> set[str]:
+    return {f.name for f in dataclasses.fields(obj)}
+
+
+def all_keys(obj: Any | None = None, prefix: str = "") -> list[str]:
+    obj = Config() if obj is None else obj
+    keys = []
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            keys += all_keys(value, f"{prefix}{f.name}.")
+        else:
+            keys.append(prefix + f.name)
+    return keys
+
+
+def _coerce(key: str, kind: type, value: Any) -> Any:
+    """Converts a `--set` string (or a JSON value) to the field's declared type, strictly."""
+    if isinstance(value, str):
+        text = value.strip()
+        if kind is bool:
+            if text.lower() in ("true", "1", "yes", "on"):
+                return True
+            if text.lower() in ("false", "0", "no", "off"):
+                return False
+            raise ConfigError(f"Config key '{key}' expects true/false, got '{value}'")
+        try:
+            return kind(text.replace("_", "")) if kind in (int, float) else kind(text)
+        except ValueError:
+            raise ConfigError(f"Config key '{key}' expects {kind.__name__}, got '{value}'") from None
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+        raise ConfigError(f"Config key '{key}' expects {kind.__name__}, got {value!r}")
+    return value
+
+
+def set_value(cfg: Config, key: str, value: Any) -> None:
+    obj, leaf = _section(cfg, key)
+    kind = typing.get_type_hints(type(obj))[leaf]
+    setattr(obj, leaf, _coerce(key, kind, value))
+
+
+def parse_overrides(items: typing.Iterable[str]) -> dict[str, str]:
+    overrides = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set expects key=value, got '{item}'")
+        overrides[key.strip()] = value
+    return overrides
+
+
+def build_config(
+    preset: str = "paper", overrides: dict[str, Any] | None = None, **top: Any
+) -> Config:
+    """Defaults, then the preset's values, then `top` (task, seed, ...), then `overrides`."""
+    if preset not in PRESETS:
+        raise ConfigError(f"Unknown preset '{preset}'. Presets: {', '.join(PRESETS)}")
+    cfg = Config()
+    for key, value in PRESETS[preset].items():
+        set_value(cfg, key, value)
+    for key, value in top.items():
+        if value is not None:
+            set_value(cfg, key, value)
+    for key, value in (overrides or {}).items():
+        set_value(cfg, key, value)
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: Config) -> None:
+    obj = cfg.objective
+    checks = [
+        (obj.method in METHODS, f"Unknown method '{obj.method}'. Methods: {', '.join(METHODS)}"),
+        (obj.augment in AUGMENTS, f"Unknown augment '{obj.augment}'. Choices: {', '.join(AUGMENTS)}"),
+        (
+            obj.contrast_dynamics in CONTRAST_DYNAMICS,
+            f"Unknown contrast dynamics '{obj.contrast_dynamics}'. Choices: linear, shared",
+        ),
+        (obj.overshoot >= 0, "objective.overshoot must be ≥ 0"),
+        (cfg.train.steps > 0, f"train.steps must be positive, got {cfg.train.steps}"),
+        (cfg.train.batch_size > 0, "train.batch_size must be positive"),
+        (cfg.train.seq_len > obj.overshoot, "train.seq_len must exceed objective.overshoot"),
+        (cfg.train.train_every > 0, "train.train_every must be positive"),
+        (cfg.env.action_repeat > 0, "env.action_repeat must be positive"),
+        (cfg.env.time_limit > 0, "env.time_limit must be positive"),
+        (cfg.model.image_size == 64, "model.image_size must be 64 (the conv stack of SPEC §2)"),
+        (cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"),
+         f"Unknown device '{cfg.device}'. Use cpu, cuda, cuda:N or auto"),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise ConfigError(message)
+
+
+def to_dict(cfg: Config) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(data: dict[str, Any]) -> Config:
+    """Rebuilds a Config from `to_dict` output (a checkpoint's or a run's config.json)."""
+    cfg = Config()
+
+    def fill(obj: Any, values: dict[str, Any], prefix: str) -> None:
+        for key, value in values.items():
+            if isinstance(value, dict):
+                fill(getattr(obj, key), value, f"{prefix}{key}.")
+            else:
+                set_value(cfg, prefix + key, value)
+
+    fill(cfg, data, "")
+    validate(cfg)
+    return cfg
+
+
+def describe_fields() -> list[tuple[str, str, str]]:
+    """(key, default, doc) for every field, read from the attribute docstrings in this file."""
+    import ast
+    import inspect
+
+    docs: dict[tuple[str, str], str] = {}
+    tree = ast.parse(inspect.getsource(__import__(__name__, fromlist=["x"])))
+    for node in tree.body:
+        if isinstance(node, ast.ClassDef):
+            body = node.body
+            for a, b in zip(body, body[1:]):
+                if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(
+                    getattr(b, "value", None), ast.Constant
+                ):
+                    docs[(node.name, a.target.id)] = str(b.value.value)
+    rows = []
+
+    def walk(obj: Any, prefix: str) -> None:
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if dataclasses.is_dataclass(value):
+                walk(value, f"{prefix}{f.name}.")
+            else:
+                rows.append((prefix + f.name, json.dumps(value), docs.get((type(obj).__name__, f.name), "")))
+
+    walk(Config(), "")
+    return rows

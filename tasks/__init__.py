@@ -1,0 +1,1 @@
+"""Custom MJCF tasks: UR5-reach and Connector-insert."""
