@@ -32,9 +32,11 @@ def main(ctx: click.Context, debug: bool) -> None:
 
 
 def _register() -> None:
-    from dreaming_cli.commands import tasks as tasks_cmd
+    from dreaming_cli.commands import evaluate, tasks, train
 
-    main.add_command(tasks_cmd.tasks)
+    main.add_command(tasks.tasks)
+    main.add_command(train.train)
+    main.add_command(evaluate.eval_command)
 
 
 _register()

@@ -146,8 +146,6 @@ class TrainConfig:
     """Env steps between checkpoints (one is also written at the end)."""
     keep_checkpoints: int = 3
     """Step checkpoints kept on disk besides latest.pt (0 keeps all)."""
-    log_every: int = 1000
-    """Env steps between metric rows."""
     amp: bool = False
     """bf16 autocast for the update (CUDA only)."""
     threads: int = 0
@@ -225,7 +223,6 @@ PRESETS: dict[str, dict[str, Any]] = {
         "train.eval_episodes": 1,
         "train.final_eval_episodes": 1,
         "train.checkpoint_every": 200,
-        "train.log_every": 100,
         "behavior.horizon": 3,
     },
 }

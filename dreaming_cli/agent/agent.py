@@ -70,7 +70,7 @@ class Agent(nn.Module):
         self, image: np.ndarray, state: PolicyState | None, *, explore: bool
     ) -> tuple[np.ndarray, PolicyState]:
         """image uint8 (N, H, W, 3) -> action (N, A) in [-1, 1]; mean action unless exploring."""
-        obs = torch.as_tensor(image, device=self.device)
+        obs = torch.as_tensor(np.ascontiguousarray(image), device=self.device)
         if state is None:
             latent = self.world_model.rssm.initial(obs.shape[0], self.device)
             state = PolicyState(latent, torch.zeros(obs.shape[0], self.action_dim, device=self.device))

@@ -1,0 +1,56 @@
+"""`dreaming eval CKPT`: score a checkpoint with the mean action over N episodes."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from dreaming_cli.errors import UserError
+
+
+@click.command("eval")
+@click.argument("checkpoint", type=click.Path(path_type=Path))
+@click.option("--episodes", type=int, default=10, show_default=True, help="Evaluation episodes.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the evaluation env.")
+@click.option("--json", "json_path", type=click.Path(path_type=Path), default=None, help="Also write the scores to this JSON file.")
+@click.option("--device", default="auto", show_default=True, help="cuda, cuda:N, cpu or auto.")
+def eval_command(checkpoint, episodes, seed, json_path, device):
+    """Score CHECKPOINT: undiscounted returns of the policy's mean action."""
+    if episodes <= 0:
+        raise UserError(f"--episodes must be positive, got {episodes}")
+    if json_path is not None and not json_path.parent.resolve().is_dir():
+        raise UserError(f"Folder of --json does not exist: {json_path.parent}")
+    from dreaming_cli.envs import gl
+
+    gl.select_gl_backend()
+    import numpy as np
+    import torch
+    from rich.console import Console
+    from rich.table import Table
+
+    from dreaming_cli import fileio
+    from dreaming_cli.training.restore import restore_agent
+    from dreaming_cli.training.trainer import env_from_config, evaluate, resolve_device
+
+    torch.manual_seed(seed)
+    restored = restore_agent(checkpoint, device=resolve_device(device))
+    cfg = restored.cfg
+    env = env_from_config(cfg, seed=seed)
+    returns = evaluate(restored.agent, env, episodes)
+    step = int(restored.checkpoint["counters"]["step"])
+    table = Table(title=f"{cfg.task} · {cfg.objective.method} · step {step}", caption=str(checkpoint))
+    table.add_column("episode", justify="right")
+    table.add_column("return", justify="right")
+    for i, value in enumerate(returns):
+        table.add_row(str(i), f"{value:.1f}")
+    mean, std = float(np.mean(returns)), float(np.std(returns))
+    table.add_section()
+    table.add_row("mean ± std", f"{mean:.1f} ± {std:.1f}")
+    Console().print(table)
+    if json_path is not None:
+        result = {"returns": returns, "mean": mean, "std": std, "episodes": episodes, "seed": seed,
+                  "task": cfg.task, "method": cfg.objective.method, "step": step,
+                  "checkpoint": str(checkpoint)}
+        text = json.dumps(result, indent=2).encode()
+        fileio.atomic_write(json_path, lambda f: f.write(text))
