@@ -180,7 +180,8 @@ class Config:
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "cpu": {
-        # A small model that learns on 2 CPU cores within an hour.
+        # A small model that learns on 2 CPU cores within an hour (docs/results.md). The probe
+        # decoder is off to halve the update; `dreaming video --openloop` fits one afterwards.
         "model.cnn_depth": 16,
         "model.deter": 100,
         "model.stoch": 20,
@@ -190,14 +191,15 @@ PRESETS: dict[str, dict[str, Any]] = {
         "model.actor_units": 200,
         "model.value_layers": 2,
         "model.actor_layers": 3,
-        "train.batch_size": 16,
-        "train.seq_len": 32,
+        "objective.probe_decoder": False,
+        "train.steps": 60_000,
         "train.prefill": 2000,
         "train.train_every": 500,
-        "train.train_steps": 25,
-        "train.eval_every": 10_000,
-        "train.checkpoint_every": 10_000,
-        "train.steps": 100_000,
+        "train.train_steps": 20,
+        "train.batch_size": 16,
+        "train.seq_len": 32,
+        "train.eval_every": 5000,
+        "train.checkpoint_every": 5000,
         "behavior.horizon": 10,
     },
     "smoke": {

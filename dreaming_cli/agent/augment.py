@@ -22,9 +22,15 @@ def random_crop(images: torch.Tensor, size: int, *, per_frame: bool = False) -> 
     """Random size×size crops, one origin per sequence (or per frame), uniform over the image."""
     batch, length, height, width = images.shape[:4]
     shape = (batch, length) if per_frame else (batch, 1)
-    top = torch.randint(0, height - size + 1, shape, device=images.device).expand(batch, length)
-    left = torch.randint(0, width - size + 1, shape, device=images.device).expand(batch, length)
-    return _gather_crop(images, top, left, size)
+    top = torch.randint(0, height - size + 1, shape, device=images.device)
+    left = torch.randint(0, width - size + 1, shape, device=images.device)
+    if per_frame:
+        return _gather_crop(images, top, left, size)
+    # One window per sequence: B strided slices beat a (B·L·S·S)-element gather by ~10× on CPU.
+    return torch.stack([
+        images[b, :, y : y + size, x : x + size]
+        for b, (y, x) in enumerate(zip(top[:, 0].tolist(), left[:, 0].tolist()))
+    ])
 
 
 def center_crop(images: torch.Tensor, size: int) -> torch.Tensor:
