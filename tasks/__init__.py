@@ -1,1 +1,23 @@
-"""Custom MJCF tasks: UR5-reach and Connector-insert."""
+"""Custom MJCF tasks of this project: UR5-reach and Connector-insert.
+
+Each task module offers `make(random=None, **kwargs) -> dm_control.rl.control.Environment`,
+`VERSION`, `DESCRIPTION`, `CAMERAS` (the views the agent's pixels are made of), `ACTION_DIM` and
+a scripted `oracle_policy(physics)`.
+
+`TASKS` (name -> module) is built on first access: importing this package imports neither
+dm_control, whose renderer fixes the GL backend when imported (so a program can choose one
+first), nor `robot_descriptions`, which clones MuJoCo Menagerie when imported (only
+`ur5_reach.make(robot="menagerie")` does that).
+"""
+
+from __future__ import annotations
+
+
+def __getattr__(name: str):
+    if name == "TASKS":
+        from dreaming_cli.tasks import connector_insert, ur5_reach
+
+        tasks = {"ur5-reach": ur5_reach, "connector-insert": connector_insert}
+        globals()["TASKS"] = tasks
+        return tasks
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

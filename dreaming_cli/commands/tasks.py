@@ -1,0 +1,84 @@
+"""`dreaming tasks list` and `dreaming tasks show NAME`: the task suite, as a table or as JSON."""
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import click
+from rich import box
+from rich.console import Console
+from rich.measure import Measurement
+from rich.table import Table
+from rich.text import Text
+
+from dreaming_cli.envs import registry
+
+IMAGE_SIZE = 64  # what the agent sees; stored at 72 and cropped when it augments (SPEC §3)
+
+
+@click.group()
+def tasks() -> None:
+    """The task suite: the paper's 15 tasks and every DeepMind Control task."""
+
+
+@tasks.command("list")
+@click.option("--all", "show_all", is_flag=True, help="Every DMC task too, not only the paper's.")
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON list (for scripts).")
+def list_tasks(show_all: bool, as_json: bool) -> None:
+    """List the paper's 15 tasks (or all) with their action size, cameras, limits, versions."""
+    infos = registry.all_tasks() if show_all else registry.paper_tasks()
+    if as_json:
+        click.echo(json.dumps([_record(info) for info in infos], indent=2))
+    else:
+        _print_unsqueezed(_table(infos, show_all))
+
+
+@tasks.command("show")
+@click.argument("name")
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON object (for scripts).")
+def show_task(name: str, as_json: bool) -> None:
+    """Show one task. NAME in any spelling: cup-catch, ball_in_cup-catch, finger-turn_easy."""
+    record = _record(registry.resolve(name))
+    if as_json:
+        click.echo(json.dumps(record, indent=2))
+        return
+    table = Table(show_header=False, box=None)
+    for key, value in record.items():
+        if value is not None:
+            table.add_row(Text(key, style="bold"), Text(str(value)))
+    Console().print(table)
+
+
+def _print_unsqueezed(table: Table) -> None:
+    """Only the description wraps. A console too narrow for the other columns plus a short
+    description (e.g. a pipe's 80 columns) is widened: whole lines, never truncated names."""
+    console = Console()
+    measured = Measurement.get(console, console.options.update_width(10_000), table)
+    width = max(console.width, min(measured.minimum + 24, measured.maximum))
+    (Console(width=width) if width > console.width else console).print(table)
+
+
+def _record(info: registry.TaskInfo) -> dict:
+    record = dataclasses.asdict(info)
+    record["cameras"] = list(info.cameras)
+    record["image_size"] = IMAGE_SIZE
+    return record
+
+
+def _table(infos: list[registry.TaskInfo], show_all: bool) -> Table:
+    title = "All tasks" if show_all else "The paper's 15 tasks (--all for every DMC task)"
+    table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
+    for header, justify in [
+        ("name", "left"), ("suite", "left"), ("action\ndim", "right"), ("image", "right"),
+        ("camera(s)", "left"), ("time limit\n(env steps)", "right"), ("action\nrepeat", "right"),
+        ("version", "left"), ("description", "left"),
+    ]:
+        table.add_column(header, justify=justify, no_wrap=header != "description")
+    for info in infos:
+        cells = [
+            info.name, info.suite, str(info.action_dim), f"{IMAGE_SIZE}×{IMAGE_SIZE}",
+            " + ".join(str(c) for c in info.cameras), str(info.time_limit),
+            str(info.action_repeat), info.version, info.description,
+        ]
+        table.add_row(*(Text(cell) for cell in cells))  # Text: no markup in task descriptions
+    return table

@@ -1,0 +1,73 @@
+"""`make_env`: a task name -> the pixel pipeline the agent trains and is evaluated on.
+
+A command that renders calls `gl.select_gl_backend()` first, for its clear error where no GL
+works; `make_env` itself chooses a backend (`gl.ensure_gl_selected`) before importing dm_control.
+"""
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+import dm_env
+
+from dreaming_cli.envs import gl, registry
+from dreaming_cli.envs.wrappers import (
+    ActionRepeat,
+    FloatRewards,
+    NormalizeActions,
+    Pixels,
+    TimeLimit,
+)
+
+
+def make_env(
+    name: str,
+    *,
+    seed: int,
+    action_repeat: int = registry.ACTION_REPEAT,
+    image_size: int = 64,
+    time_limit: int = registry.TIME_LIMIT,
+    fast_render: bool = False,
+    include_state: bool = False,
+    task_kwargs: dict[str, Any] | None = None,
+) -> dm_env.Environment:
+    """The task `name` behind the wrapper stack of `wrappers.py`.
+
+    seed: the task's random state (initial states, goals); same seed, same episodes.
+    image_size: side of the square image, 64 for the agent, 72 when the agent random-crops.
+    time_limit: env steps per episode (not agent steps). DMC tasks are loaded without their own
+        limit so this one governs; custom tasks end at their own 1000 steps at the latest.
+    fast_render: no shadows or reflections; changes the images, so never for reported runs.
+    include_state: also put the task's flat state vector in the observation, as "state".
+    task_kwargs: extra keyword arguments of the task (e.g. robot="menagerie" for ur5-reach).
+    """
+    info = registry.resolve(name)
+    env = _load(info, seed, time_limit, dict(task_kwargs or {}))
+    env = TimeLimit(env, time_limit)
+    env = ActionRepeat(env, action_repeat)
+    env = Pixels(
+        env, info.cameras, image_size, fast_render=fast_render, include_state=include_state
+    )
+    return FloatRewards(NormalizeActions(env))
+
+
+def _load(info: registry.TaskInfo, seed: int, time_limit: int, kwargs: dict[str, Any]):
+    for key, argument in (("random", "seed"), ("time_limit", "time_limit")):
+        if key in kwargs:
+            raise ValueError(f"pass task_kwargs[{key!r}] as make_env({argument}=...)")
+    if info.suite == "custom":
+        if time_limit > info.time_limit:
+            raise ValueError(
+                f"{info.name} ends its episodes after {info.time_limit} env steps; "
+                f"a time limit of {time_limit} cannot be reached"
+            )
+        return importlib.import_module(info.module).make(random=seed, **kwargs)
+    gl.ensure_gl_selected()
+    from dm_control import suite  # imports dm_control's renderer: deferred until now
+
+    return suite.load(
+        info.domain,
+        info.task,
+        task_kwargs={"random": seed, "time_limit": float("inf"), **kwargs},
+        environment_kwargs={"flat_observation": False},
+    )

@@ -1,0 +1,107 @@
+"""`dreaming tasks list|show`, in-process through click and once through the installed script."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from dreaming_cli.cli import main
+
+PAPER_NAMES = [
+    "cup-catch", "reacher-hard", "finger-turn-hard", "ur5-reach", "connector-insert",
+    "reacher-easy", "finger-turn-easy", "finger-spin", "pendulum-swingup", "acrobot-swingup",
+    "cartpole-swingup-sparse", "quadruped-walk", "walker-walk", "cheetah-run", "hopper-hop",
+]
+FIELDS = {
+    "name", "suite", "action_dim", "image_size", "cameras", "time_limit", "action_repeat",
+    "version", "description", "domain", "task", "module",
+}
+
+
+@pytest.fixture(scope="module")
+def custom_tasks():
+    """The custom tasks are written beside this file; the listing needs them."""
+    tasks = pytest.importorskip("dreaming_cli.tasks")
+    if not {"ur5-reach", "connector-insert"} <= set(getattr(tasks, "TASKS", {})):
+        pytest.skip("custom tasks not written yet")
+
+
+def _invoke(*args: str):
+    return CliRunner(env={"COLUMNS": "200"}).invoke(main, list(args))
+
+
+def test_list_prints_a_table_of_the_paper_tasks(custom_tasks):
+    result = _invoke("tasks", "list")
+    assert result.exit_code == 0, result.output
+    for name in PAPER_NAMES:
+        assert name in result.stdout
+    assert "walker-run" not in result.stdout
+    for header in ("suite", "dim", "image", "camera(s)", "time limit", "repeat", "version"):
+        assert header in result.stdout
+
+
+def test_list_json_is_the_15_paper_tasks(custom_tasks):
+    result = _invoke("tasks", "list", "--json")
+    assert result.exit_code == 0, result.output
+    records = json.loads(result.stdout)
+    assert [r["name"] for r in records] == PAPER_NAMES
+    assert all(set(r) == FIELDS for r in records)
+    by_name = {r["name"]: r for r in records}
+    assert by_name["quadruped-walk"]["cameras"] == [2] and by_name["cup-catch"]["cameras"] == [0]
+    assert len(by_name["ur5-reach"]["cameras"]) == 2
+    assert {r["suite"] for r in records} == {"dmc", "custom"}
+    assert all(r["time_limit"] == 1000 and r["action_repeat"] == 2 for r in records)
+
+
+def test_list_all_adds_every_other_dmc_task(custom_tasks):
+    records = json.loads(_invoke("tasks", "list", "--all", "--json").stdout)
+    names = [r["name"] for r in records]
+    assert names[:15] == PAPER_NAMES and len(names) == len(set(names)) == 15 + 51 - 13
+    assert {"walker-run", "cartpole-balance", "point_mass-easy", "finger-turn-easy"} <= set(names)
+
+
+def test_show_accepts_any_spelling():
+    result = _invoke("tasks", "show", "ball_in_cup-catch", "--json")
+    assert result.exit_code == 0, result.output
+    record = json.loads(result.stdout)
+    assert record["name"] == "cup-catch"
+    assert (record["domain"], record["task"]) == ("ball_in_cup", "catch")
+
+
+def test_an_unknown_task_is_one_line_and_exit_code_2():
+    result = _invoke("tasks", "show", "cartpole-swing")
+    assert result.exit_code == 2
+    assert result.stderr.strip().count("\n") == 0
+    assert result.stderr.startswith(
+        "Error: Unknown task 'cartpole-swing'. Did you mean: cartpole-swingup, "
+    )
+
+
+def _script(*args: str) -> subprocess.CompletedProcess:
+    script = Path(sys.executable).with_name("dreaming")
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    return subprocess.run([str(script), *args], capture_output=True, text=True, env=env, timeout=60)
+
+
+def test_the_installed_console_script_lists_fast(custom_tasks):
+    """The `dreaming` entry point, as a user runs it: fast and machine-readable."""
+    start = time.perf_counter()
+    listed = _script("tasks", "list", "--json")
+    elapsed = time.perf_counter() - start
+    assert listed.returncode == 0, listed.stderr
+    assert [r["name"] for r in json.loads(listed.stdout)] == PAPER_NAMES
+    assert elapsed < 10, f"`dreaming tasks list` took {elapsed:.1f} s"
+
+
+def test_the_installed_console_script_reports_an_unknown_task_in_one_line():
+    unknown = _script("tasks", "show", "walker-wlak")
+    assert unknown.returncode == 2 and unknown.stdout == ""
+    assert unknown.stderr.strip().splitlines() == [
+        "Error: Unknown task 'walker-wlak'. Did you mean: walker-walk? See 'dreaming tasks list'."
+    ]
