@@ -8,6 +8,20 @@ from torch import nn
 from torch.distributions import Independent, Normal, TanhTransform, TransformedDistribution
 
 
+def init_like_keras(module: nn.Module) -> None:
+    """Glorot-uniform weights and zero biases for every Linear and (transposed) conv layer.
+
+    The paper modified the official TensorFlow Dreamer, whose Keras layers start this way;
+    PyTorch's default init leaves the conv features ~4× smaller, which stalls J_NCE at log N
+    for thousands of updates.
+    """
+    for m in module.modules():
+        if isinstance(m, (nn.Linear, nn.Conv2d, nn.ConvTranspose2d)):
+            nn.init.xavier_uniform_(m.weight)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+
+
 def preprocess(images: torch.Tensor) -> torch.Tensor:
     """uint8 (..., H, W, 3) -> float (..., 3, H, W) in [-0.5, 0.5]."""
     return images.permute(*range(images.dim() - 3), -1, -3, -2).float() / 255.0 - 0.5
@@ -24,6 +38,7 @@ class Encoder(nn.Module):
             in_ch = depth * mult
         self.net = nn.Sequential(*layers)
         self.out_dim = depth * 8 * 2 * 2
+        init_like_keras(self)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """images: float (..., 3, 64, 64) -> (..., out_dim)."""
@@ -44,6 +59,7 @@ class Decoder(nn.Module):
             nn.ConvTranspose2d(2 * depth, depth, 6, stride=2), nn.ReLU(),
             nn.ConvTranspose2d(depth, channels, 6, stride=2),
         )
+        init_like_keras(self)
 
     def forward(self, feat: torch.Tensor) -> torch.Tensor:
         """feat (..., feat_dim) -> image mean (..., 3, 64, 64) in preprocessed units."""
@@ -59,7 +75,9 @@ def mlp(in_dim: int, out_dim: int, *, units: int, layers: int) -> nn.Sequential:
         mods += [nn.Linear(in_dim, units), nn.ELU()]
         in_dim = units
     mods.append(nn.Linear(in_dim, out_dim))
-    return nn.Sequential(*mods)
+    net = nn.Sequential(*mods)
+    init_like_keras(net)
+    return net
 
 
 class ScalarHead(nn.Module):

@@ -11,6 +11,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from dreaming_cli.agent.networks import init_like_keras
+
 
 class State(NamedTuple):
     """A latent state z = (s, h) with the Gaussian that s was drawn from. Any leading shape."""
@@ -56,6 +58,7 @@ class RSSM(nn.Module):
         self.img_dist = nn.Linear(hidden, 2 * stoch)
         self.obs_out = nn.Linear(deter + embed_dim, hidden)
         self.obs_dist = nn.Linear(hidden, 2 * stoch)
+        init_like_keras(self)  # the Linear layers; the GRU cell keeps torch's init
 
     @property
     def feat_dim(self) -> int:

@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from dreaming_cli.config import METHODS, PRESETS, build_config, from_dict, parse_overrides, to_dict
-from dreaming_cli.errors import ConfigError
+from dreaming_cli.errors import ConfigError, UserError
 
 
 def _flatten(data: dict, prefix: str = "") -> dict:
@@ -74,7 +74,13 @@ def train(task, method, steps, seed, preset, overrides, contrast_dynamics, augme
     trainer = Trainer(cfg, run)
     console.print(f"device {trainer.device}, replay in {run.episodes}", highlight=False)
     already = trainer.already_finished()
-    counters = trainer.run_training(console)
+    try:
+        counters = trainer.run_training(console)
+    except OSError as exc:  # disk full, folder removed: the last checkpoint and episodes stand
+        raise UserError(
+            f"Writing to {run.root} failed ({exc.strerror or exc}); nothing already written was "
+            "changed. Free space (or fix the folder) and rerun the same command to resume."
+        ) from exc
     latest = trainer.checkpoints.latest()
     if already:
         console.print(f"{run.root} already finished at {counters.step} env steps (pass a larger "

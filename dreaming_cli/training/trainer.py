@@ -134,7 +134,8 @@ class Trainer:
     # ---- the loop ------------------------------------------------------------------------
     def run_training(self, console=None) -> Counters:
         cfg, c = self.cfg, self.counters
-        fileio.cleanup_temp_files(self.run.root)
+        for folder in (self.run.root, self.run.checkpoints):
+            fileio.cleanup_temp_files(folder)
         latest = self.checkpoints.latest()
         if latest is not None:
             self.restore(latest)

@@ -25,6 +25,7 @@ class LinearDynamics(nn.Module):
         self.w_z = nn.Linear(feat_dim, feat_dim, bias=False)
         self.w_a = nn.Linear(action_dim, feat_dim, bias=False)
         nn.init.eye_(self.w_z.weight)
+        nn.init.xavier_uniform_(self.w_a.weight)
 
     def rollout(self, feat: torch.Tensor, actions: torch.Tensor, steps: int) -> list[torch.Tensor]:
         """feat (B, L, D) -> [z'_0, ..., z'_K]; entry k is (B, L-k), element t predicts step t+k."""

@@ -1,0 +1,221 @@
+"""One `Agent.update` per method and ablation on a random smoke batch, and the gradient walls
+between its parts: the actor and the probe decoder never train the world model."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from dreaming_cli.agent.agent import Agent, NonFiniteLossError, build_agent
+from dreaming_cli.agent.behavior import frozen
+from dreaming_cli.agent.objectives.reconstruction import image_nll
+from dreaming_cli.agent.world_model import Batch
+from dreaming_cli.config import build_config
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny tensors: one intra-op thread is fastest and immune to a loaded CPU; restored after."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+ACTION_DIM = 2
+
+VARIANTS = {
+    "dreaming": {},
+    "dreamer": {"objective.method": "dreamer"},
+    "dreamer-nce": {"objective.method": "dreamer-nce"},
+    "shared": {"objective.contrast_dynamics": "shared"},
+    "augment-none": {"objective.augment": "none"},
+    "augment-jitter": {"objective.augment": "jitter"},
+    "augment-crop+jitter": {"objective.augment": "crop+jitter"},
+    "per-frame-crop": {"objective.per_frame_crop": True},
+    "overshoot-0": {"objective.overshoot": 0},
+    "overshoot-1": {"objective.overshoot": 1},
+}
+
+
+def make(overrides: dict | None = None, seed: int = 0):
+    torch.manual_seed(seed)
+    cfg = build_config("smoke", overrides or {})
+    return cfg, build_agent(cfg, action_dim=ACTION_DIM, device="cpu")
+
+
+def smoke_batch(cfg, seed: int = 0) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    b, l, s = cfg.train.batch_size, cfg.train.seq_len, cfg.render_size
+    return Batch(
+        image=torch.randint(0, 256, (b, l, s, s, 3), dtype=torch.uint8, generator=g),
+        action=torch.rand(b, l, ACTION_DIM, generator=g) * 2 - 1,
+        reward=torch.randn(b, l, generator=g),
+    )
+
+
+def snapshot(*modules) -> list[torch.Tensor]:
+    return [p.detach().clone() for m in modules for p in m.parameters()]
+
+
+def same(before: list[torch.Tensor], *modules) -> bool:
+    after = [p for m in modules for p in m.parameters()]
+    return len(before) == len(after) and all(torch.equal(a, b) for a, b in zip(before, after))
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_one_update_runs_and_reports_finite_metrics(name):
+    cfg, agent = make(VARIANTS[name])
+    method = cfg.objective.method
+    if method == "dreaming":
+        with torch.no_grad():
+            agent.objective.critic.zero_()
+    models = (agent.world_model, agent.objective)
+    before = {part: snapshot(*mods) for part, mods in {
+        "model": models, "actor": (agent.behavior.actor,), "value": (agent.behavior.value,),
+        "probe": (agent.probe,) if agent.probe is not None else (),
+    }.items()}
+    metrics = agent.update(smoke_batch(cfg))
+
+    for key, value in metrics.items():
+        assert value.dim() == 0 and torch.isfinite(value), key
+    required = {"loss/reward", "loss/kl_0", "loss/model", "grad/model", "loss/actor", "loss/value",
+                "grad/actor", "grad/value", "imagine/return", "imagine/action_std"}
+    assert required <= set(metrics)
+    B = cfg.train.batch_size
+    if method == "dreaming":
+        K = cfg.objective.overshoot
+        for k in range(K + 1):
+            # the metrics are of the loss before the step: zero critic -> log(B(K+1)) exactly
+            assert metrics[f"loss/nce_{k}"].item() == pytest.approx(math.log(B * (K + 1)), abs=1e-5)
+        for k in range(1, K + 1):
+            assert f"loss/kl_{k}" in metrics
+        assert f"loss/nce_{K + 1}" not in metrics and f"loss/kl_{K + 1}" not in metrics
+    elif method == "dreamer":
+        assert "loss/image" in metrics and agent.probe is None and "loss/probe" not in metrics
+    else:
+        assert "loss/nce" in metrics and "loss/nce_0" not in metrics
+    if agent.probe is not None:
+        assert "loss/probe" in metrics and "grad/probe" in metrics
+    # every part was stepped
+    assert not same(before["model"], *models)
+    assert not same(before["actor"], agent.behavior.actor)
+    assert not same(before["value"], agent.behavior.value)
+    if agent.probe is not None:
+        assert not same(before["probe"], agent.probe)
+
+
+def test_render_size_follows_the_crop():
+    assert build_config("smoke").render_size == 72
+    assert build_config("smoke", {"objective.augment": "jitter"}).render_size == 64
+    assert build_config("smoke", {"objective.method": "dreamer"}).render_size == 64
+
+
+def test_actor_step_changes_no_world_model_or_value_parameter():
+    cfg, agent = make()
+    batch = smoke_batch(cfg)
+    with torch.no_grad():
+        _, _, post, _ = agent.objective.loss(agent.world_model, batch)
+    frozen_parts = (agent.world_model, agent.objective, agent.behavior.value)
+    before_frozen = snapshot(*frozen_parts)
+    before_actor = snapshot(agent.behavior.actor)
+    start = post.detach().map(lambda x: x.reshape(-1, x.shape[-1]))
+    with frozen(agent.world_model, agent.behavior.value):
+        loss, *_ = agent.behavior.actor_loss(
+            agent.world_model.rssm, agent.world_model.reward, start)
+    norm = agent._step("actor", loss)
+    assert torch.isfinite(norm) and norm > 0
+    for module in frozen_parts:
+        for p in module.parameters():
+            assert p.grad is None
+            assert p.requires_grad  # `frozen` gave the flags back
+    assert same(before_frozen, *frozen_parts)
+    assert not same(before_actor, agent.behavior.actor)
+
+
+def test_update_actor_step_leaves_world_model_and_value_without_gradient(monkeypatch):
+    """The path `update` itself takes: at the actor's backward, no world-model, objective or
+    value parameter receives a gradient (`frozen` around the imagination)."""
+    cfg, agent = make()
+    original = agent._step
+    seen = {}
+
+    def spy(name, loss):
+        watched = [p for m in (agent.world_model, agent.objective, agent.behavior.value)
+                   for p in m.parameters()]
+        if name == "actor":
+            for p in watched:
+                p.grad = None
+        norm = original(name, loss)
+        if name == "actor":
+            seen["grads"] = [p.grad for p in watched]
+            seen["actor"] = [p.grad for p in agent.behavior.actor.parameters()]
+        return norm
+
+    monkeypatch.setattr(agent, "_step", spy)
+    agent.update(smoke_batch(cfg))
+    assert seen["grads"] and all(g is None for g in seen["grads"])
+    assert all(g is not None for g in seen["actor"])
+
+
+def test_probe_decoder_gets_no_gradient_into_the_world_model():
+    cfg, agent = make()
+    assert agent.probe is not None
+    batch = smoke_batch(cfg)
+    _, _, post, filtered = agent.objective.loss(agent.world_model, batch)
+    before = snapshot(agent.world_model, agent.objective)
+    loss = image_nll(agent.probe, post.feat.detach(), filtered.detach())
+    agent._step("probe", loss)
+    for module in (agent.world_model, agent.objective, agent.behavior):
+        for p in module.parameters():
+            assert p.grad is None
+    assert all(p.grad is not None for p in agent.probe.parameters())
+    assert same(before, agent.world_model, agent.objective)
+
+
+def test_model_step_touches_only_the_model_optimiser():
+    cfg, agent = make()
+    loss, *_ = agent.objective.loss(agent.world_model, smoke_batch(cfg))
+    behaviour = snapshot(agent.behavior, agent.probe)
+    agent._step("model", loss)
+    assert same(behaviour, agent.behavior, agent.probe)
+    assert all(p.grad is None for p in agent.behavior.parameters())
+    owned = {id(p) for g in agent.optimizers["model"].param_groups for p in g["params"]}
+    assert owned == {id(p) for m in (agent.world_model, agent.objective) for p in m.parameters()}
+    # the critic and the linear dynamics are trained with the model
+    assert id(agent.objective.critic) in owned
+    assert id(agent.objective.dynamics.w_z.weight) in owned
+
+
+def test_check_finite_names_the_culprit():
+    good = {"loss/a": torch.tensor(1.0), "loss/b": torch.tensor(-2.0)}
+    Agent._check_finite(good)
+    with pytest.raises(NonFiniteLossError) as err:
+        Agent._check_finite({**good, "loss/nce_2": torch.tensor(float("nan")),
+                             "loss/kl_1": torch.tensor(float("inf"))})
+    assert err.value.terms == ["loss/nce_2", "loss/kl_1"]
+    assert "loss/nce_2" in str(err.value) and "loss/kl_1" in str(err.value)
+    assert "loss/a" not in err.value.terms
+
+
+def test_update_refuses_a_nan_loss_before_stepping():
+    cfg, agent = make()
+    batch = smoke_batch(cfg)
+    batch.reward[0, 0] = float("nan")
+    before = snapshot(agent)
+    with pytest.raises(NonFiniteLossError) as err:
+        agent.update(batch)
+    assert "loss/reward" in err.value.terms
+    assert same(before, agent)
+
+
+def test_act_returns_bounded_actions_and_carries_state():
+    cfg, agent = make()
+    images = smoke_batch(cfg).image[:, 0]
+    action, state = agent.act(images.numpy(), None, explore=False)
+    assert action.shape == (cfg.train.batch_size, ACTION_DIM)
+    assert (abs(action) <= 1).all()
+    action2, state2 = agent.act(images.numpy(), state, explore=True)
+    assert (abs(action2) <= 1).all()
+    assert not torch.equal(state2.latent.deter, state.latent.deter)
