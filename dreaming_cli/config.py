@@ -70,6 +70,10 @@ class ObjectiveConfig:
     """Representation objective: dreaming | dreamer | dreamer-nce."""
     overshoot: int = 3
     """K: overshooting distance of J_NCE_k and J_KL_k (dreaming only)."""
+    kl_shift: int = 0
+    """J_KL_k compares q(s_{t+k+shift}) with a (k+shift)-step prediction, k = 1..K. 0: SPEC §3.7
+    (KL_1 is then the one-step KL again, with the posterior stop-gradient); 1: the indexing of
+    the paper's J_KL_k definition (eq. 3: k open-loop steps, then one more; distances 2..K+1)."""
     contrast_dynamics: str = "linear"
     """Dynamics inside J_NCE_k: `linear` (independent W_z, W_a) or `shared` (the RSSM's GRU prior)."""
     augment: str = "crop"
@@ -328,7 +332,9 @@ def validate(cfg: Config) -> None:
         (obj.overshoot >= 0, "objective.overshoot must be ≥ 0"),
         (cfg.train.steps > 0, f"train.steps must be positive, got {cfg.train.steps}"),
         (cfg.train.batch_size > 0, "train.batch_size must be positive"),
-        (cfg.train.seq_len > obj.overshoot, "train.seq_len must exceed objective.overshoot"),
+        (obj.kl_shift in (0, 1), "objective.kl_shift must be 0 (SPEC) or 1 (paper's indexing)"),
+        (cfg.train.seq_len > obj.overshoot + obj.kl_shift,
+         "train.seq_len must exceed objective.overshoot + objective.kl_shift"),
         (cfg.train.train_every > 0, "train.train_every must be positive"),
         (cfg.env.action_repeat > 0, "env.action_repeat must be positive"),
         (cfg.env.time_limit > 0, "env.time_limit must be positive"),

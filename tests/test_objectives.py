@@ -272,6 +272,31 @@ def test_dreaming_predictions_shared_are_the_rssm_rollouts():
         assert torch.equal(preds[k], rollouts[k - 1].feat)
 
 
+def test_kl_shift_one_uses_the_papers_distances():
+    """kl_shift=1: J_KL_k is the KL of the (k+1)-step prediction (paper eq. 3), k = 1..K."""
+    from dreaming_cli.agent.rssm import gaussian_kl
+    from dreaming_cli.agent.world_model import latent_overshooting
+
+    wm = tiny_world_model()
+    batch = random_batch(2, 6, 64)
+    metrics = {}
+    for shift in (0, 1):
+        obj = DreamingObjective(feat_dim=wm.feat_dim, embed_dim=wm.encoder.out_dim,
+                                action_dim=ACTION_DIM, image_size=64, overshoot=2,
+                                augment="none", kl_shift=shift, free_nats=0.0)
+        torch.manual_seed(11)
+        _, metrics[shift], _, _ = obj.loss(wm, batch)
+    torch.manual_seed(11)
+    embed = wm.encoder(obj.act_view(batch.image))
+    post, _ = wm.rssm.observe(embed, batch.action)
+    rollouts = latent_overshooting(wm.rssm, post, batch.action, 3)
+    for k in (1, 2):
+        for shift in (0, 1):
+            d = k + shift
+            expected = gaussian_kl(post.map(lambda x: x[:, d:]), rollouts[d - 1]).mean()
+            torch.testing.assert_close(metrics[shift][f"loss/kl_{k}"], expected)
+
+
 def test_dreaming_two_preprocessors_are_independent_and_acting_uses_centre():
     torch.manual_seed(8)
     obj = DreamingObjective(feat_dim=4, embed_dim=4, action_dim=ACTION_DIM, image_size=64)

@@ -152,7 +152,7 @@ def build_objective(cfg: Config, *, world_model: WorldModel, action_dim: int) ->
         return DreamingObjective(
             feat_dim=world_model.feat_dim, embed_dim=world_model.encoder.out_dim,
             action_dim=action_dim, overshoot=o.overshoot, contrast_dynamics=o.contrast_dynamics,
-            augment=o.augment, per_frame_crop=o.per_frame_crop,
+            augment=o.augment, per_frame_crop=o.per_frame_crop, kl_shift=o.kl_shift,
             jitter_strength=o.jitter_strength, nce_scale=o.nce_scale, **common)
     if o.method == "dreamer":
         return ReconstructionObjective(feat_dim=world_model.feat_dim, cnn_depth=m.cnn_depth,

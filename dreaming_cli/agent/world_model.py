@@ -75,11 +75,14 @@ def latent_overshooting(
 
 
 def overshooting_kls(
-    post: State, rollouts: list[State], free_nats: float
+    post: State, rollouts: list[State], free_nats: float, *, first_distance: int = 1
 ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-    """J_KL_k for k ≥ 1: KL[sg(q(s_{t+k})) ‖ p_k(s_{t+k})], each with its own free nats."""
+    """J_KL_k for k ≥ 1: KL[sg(q(s_{t+d})) ‖ p_d(s_{t+d})], each with its own free nats.
+
+    `rollouts[i]` is the d-step prediction with d = first_distance + i.
+    """
     losses, raws = [], []
-    for k, prior_k in enumerate(rollouts, start=1):
+    for k, prior_k in enumerate(rollouts, start=first_distance):
         target = post.map(lambda x: x[:, k:]).detach()
         loss, raw = free_nats_kl(target, prior_k, free_nats)
         losses.append(loss)

@@ -62,12 +62,14 @@ class DreamingObjective(Objective):
     def __init__(
         self, *, feat_dim: int, embed_dim: int, action_dim: int, image_size: int,
         overshoot: int = 3, contrast_dynamics: str = "linear", augment: str = "crop",
-        per_frame_crop: bool = False, jitter_strength: float = 0.2, free_nats: float = 3.0,
+        per_frame_crop: bool = False, jitter_strength: float = 0.2, kl_shift: int = 0,
+        free_nats: float = 3.0,
         kl_scale: float = 1.0, nce_scale: float = 1.0, reward_scale: float = 1.0,
     ):
         super().__init__(image_size=image_size, free_nats=free_nats, kl_scale=kl_scale,
                          reward_scale=reward_scale)
         self.overshoot = overshoot
+        self.kl_shift = kl_shift
         self.crop = "crop" in augment
         self.jitter = jitter_strength if "jitter" in augment else 0.0
         self.per_frame_crop = per_frame_crop
@@ -96,8 +98,11 @@ class DreamingObjective(Objective):
         filtered: torch.Tensor,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         K, length = self.overshoot, batch.image.shape[1]
-        rollouts = latent_overshooting(world_model.rssm, post, batch.action, K)
-        kl_losses, kl_raws = overshooting_kls(post, rollouts, self.free_nats)
+        shift = self.kl_shift
+        rollouts = latent_overshooting(world_model.rssm, post, batch.action, K + shift)
+        kl_losses, kl_raws = overshooting_kls(
+            post, rollouts[shift:], self.free_nats, first_distance=1 + shift)
+        rollouts = rollouts[:K]
         targets = world_model.encoder(self._view(batch.image))  # preprocessor B
         anchors = length - K
         preds = stack_anchors(self.predictions(post, rollouts, batch.action), anchors)
