@@ -28,6 +28,7 @@ class Progress:
         self.live = self.console.is_terminal
         self.quiet_every, self._last_print = quiet_every, 0.0
         self._t0, self._s0 = time.perf_counter(), start
+        self._last_text = ""
         self._bar = RichProgress(
             TextColumn("[bold]env steps"), BarColumn(), MofNCompleteColumn(),
             TextColumn("{task.fields[rate]:>6.0f} steps/s"), TimeRemainingColumn(),
@@ -40,6 +41,8 @@ class Progress:
 
     def __exit__(self, *exc) -> None:
         self._bar.__exit__(*exc)
+        if not self.live and self._last_text:
+            self.console.print(f"step {self.step}/{self.total}  {self._last_text}", highlight=False)
 
     @property
     def rate(self) -> float:
@@ -52,10 +55,10 @@ class Progress:
             self._bar.update(self._task, completed=step, rate=self.rate)
 
     def update_info(self, info: dict[str, float]) -> None:
-        text = _format(info)
+        text = self._last_text = _format(info)
         if self.live:
             self._bar.update(self._task, info=text, rate=self.rate)
-        elif time.perf_counter() - self._last_print >= self.quiet_every or self.step >= self.total:
+        elif time.perf_counter() - self._last_print >= self.quiet_every:
             self._last_print = time.perf_counter()
             self.console.print(f"step {self.step}/{self.total}  {self.rate:.0f} steps/s  {text}",
                                highlight=False)

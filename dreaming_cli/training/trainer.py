@@ -209,6 +209,7 @@ class Trainer:
 
     def _train_phase(self) -> None:
         t = self.cfg.train
+        started = time.perf_counter()
         for _ in range(t.train_steps):
             data = self.replay.sample(t.batch_size, t.seq_len, self.rng)
             try:
@@ -221,6 +222,8 @@ class Trainer:
             self.counters.updates += 1
             for key, value in metrics.items():
                 self.pending.setdefault(key, []).append(value)
+        seconds = (time.perf_counter() - started) / t.train_steps
+        self.pending.setdefault("perf/update_s", []).append(torch.tensor(seconds))
 
     def _flush_pending(self) -> dict[str, float]:
         """Means of the update metrics since the last row: one device sync per row."""
