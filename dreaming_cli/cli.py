@@ -32,11 +32,12 @@ def main(ctx: click.Context, debug: bool) -> None:
 
 
 def _register() -> None:
-    from dreaming_cli.commands import evaluate, tasks, train
+    from dreaming_cli.commands import evaluate, tasks, train, video
 
     main.add_command(tasks.tasks)
     main.add_command(train.train)
     main.add_command(evaluate.eval_command)
+    main.add_command(video.video)
 
 
 _register()
