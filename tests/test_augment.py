@@ -1,19 +1,9 @@
 """The image preprocessors of SPEC §3.1: random crops, centre crop, colour jitter."""
 from __future__ import annotations
 
-import pytest
 import torch
 
 from dreaming_cli.agent.augment import center_crop, color_jitter, random_crop
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny tensors: one intra-op thread is fastest and immune to a loaded CPU; restored after."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 SIZE, PAD = 64, 8

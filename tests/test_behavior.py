@@ -9,15 +9,6 @@ from dreaming_cli.agent.behavior import Behavior, frozen, lambda_return
 from dreaming_cli.agent.rssm import RSSM, State
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny tensors: one intra-op thread is fastest and immune to a loaded CPU; restored after."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def col(*xs: float) -> torch.Tensor:
     """A (T, 1) time-major column."""
     return torch.tensor(xs, dtype=torch.float64)[:, None]

@@ -19,15 +19,6 @@ from dreaming_cli.agent.objectives.state_nce import gaussian_log_prob_matrix
 from dreaming_cli.agent.world_model import Batch, WorldModel
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny tensors: one intra-op thread is fastest and immune to a loaded CPU; restored after."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 ACTION_DIM = 2
 
 

@@ -10,15 +10,6 @@ from dreaming_cli.agent.rssm import RSSM, State, gaussian_kl
 from dreaming_cli.agent.world_model import free_nats_kl, latent_overshooting, overshooting_kls
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny tensors: one intra-op thread is fastest and immune to a loaded CPU; restored after."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 A, E, S, D, H = 2, 6, 3, 5, 8
 
 

@@ -54,15 +54,6 @@ def smoke_run(tmp_path_factory):
     return make
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Smoke-sized tensors: one intra-op thread is fastest and immune to a loaded CPU; restored after."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def invoke(*args):
     return CliRunner().invoke(main, [str(a) for a in args])
 
