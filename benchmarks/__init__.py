@@ -1,0 +1,1 @@
+"""Speed and memory benchmarks (scripts, not tests): `python -m benchmarks.run --help`."""

@@ -1,0 +1,119 @@
+"""Wall time of one full update (world model + actor + value), split into its parts.
+
+A synthetic batch of the configured size (uint8 images, random actions and rewards) is enough:
+the update's cost does not depend on the pixel values.
+"""
+from __future__ import annotations
+
+import resource
+import statistics
+import time
+
+import torch
+
+from dreaming_cli.agent.agent import build_agent
+from dreaming_cli.agent.world_model import Batch
+from dreaming_cli.config import build_config
+
+
+def synthetic_batch(batch: int, length: int, size: int, action_dim: int, device: str) -> Batch:
+    g = torch.Generator().manual_seed(0)
+    return Batch(
+        image=torch.randint(0, 256, (batch, length, size, size, 3), dtype=torch.uint8, generator=g).to(device),
+        action=(torch.rand(batch, length, action_dim, generator=g) * 2 - 1).to(device),
+        reward=torch.rand(batch, length, generator=g).to(device),
+    )
+
+
+def _sync(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def time_update(
+    method: str, *, preset: str = "paper", batch: int = 50, length: int = 50, repeats: int = 10,
+    warmup: int = 2, device: str = "cpu", probe: bool = False, action_dim: int = 6,
+    overrides: dict | None = None,
+) -> dict:
+    """Median seconds of `agent.update`, and of its world-model and behaviour parts."""
+    cfg = build_config(preset, {"objective.method": method, "train.batch_size": batch,
+                                "train.seq_len": length, "objective.probe_decoder": probe,
+                                **(overrides or {})})
+    torch.manual_seed(0)
+    agent = build_agent(cfg, action_dim=action_dim, device=device)
+    data = synthetic_batch(batch, length, cfg.render_size, action_dim, device)
+    totals, model_parts = [], []
+    original_step = agent._step
+
+    def timed_step(name, loss):  # the world-model part ends with its optimiser step
+        out = original_step(name, loss)
+        if name == "model":
+            _sync(device)
+            model_parts.append(time.perf_counter() - start)
+        return out
+
+    agent._step = timed_step
+    for i in range(warmup + repeats):
+        _sync(device)
+        start = time.perf_counter()
+        agent.update(data)
+        _sync(device)
+        if i >= warmup:
+            totals.append(time.perf_counter() - start)
+    model_parts = model_parts[warmup:]
+    total, model = statistics.median(totals), statistics.median(model_parts)
+    return {
+        "method": method, "preset": preset, "batch": batch, "length": length, "device": device,
+        "probe": probe, "repeats": repeats, "update_s": total, "world_model_s": model,
+        "behavior_s": total - model, "peak_rss_gb": peak_rss_gb(),
+        "threads": torch.get_num_threads(),
+    }
+
+
+def peak_rss_gb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
+
+
+def update_flops(method: str, *, preset: str, batch: int, length: int, action_dim: int = 6,
+                 probe: bool = False) -> float:
+    """FLOPs of one update, counted by torch's FlopCounterMode (matmuls and convolutions)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    cfg = build_config(preset, {"objective.method": method, "train.batch_size": batch,
+                                "train.seq_len": length, "objective.probe_decoder": probe})
+    agent = build_agent(cfg, action_dim=action_dim, device="cpu")
+    data = synthetic_batch(batch, length, cfg.render_size, action_dim, "cpu")
+    counter = FlopCounterMode(display=False)
+    with counter:
+        agent.update(data)
+    return float(counter.get_total_flops())
+
+
+def main() -> None:
+    import argparse
+    import json
+
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--method", default="dreaming")
+    parser.add_argument("--preset", default="paper")
+    parser.add_argument("--batch", type=int, default=50)
+    parser.add_argument("--length", type=int, default=50)
+    parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--probe", action="store_true")
+    parser.add_argument("--flops", action="store_true", help="also count FLOPs (one extra update)")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    result = time_update(args.method, preset=args.preset, batch=args.batch, length=args.length,
+                         repeats=args.repeats, device=args.device, probe=args.probe)
+    if args.flops:
+        flops = update_flops(args.method, preset=args.preset, batch=args.batch,
+                             length=args.length, probe=args.probe)
+        result["gflop"] = flops / 1e9
+        result["gflop_per_s"] = flops / 1e9 / result["update_s"]
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
