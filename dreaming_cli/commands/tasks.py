@@ -82,3 +82,41 @@ def _table(infos: list[registry.TaskInfo], show_all: bool) -> Table:
         ]
         table.add_row(*(Text(cell) for cell in cells))  # Text: no markup in task descriptions
     return table
+
+
+@tasks.command("random")
+@click.argument("name")
+@click.option("--episodes", type=int, default=10, show_default=True, help="Episodes to average.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the env and the actions.")
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON object (for scripts).")
+def random_score(name: str, episodes: int, seed: int, as_json: bool) -> None:
+    """Score a uniform random policy on NAME through the training pipeline (action repeat 2).
+
+    The baseline that learning curves are read against. Rendering is done without shadows
+    (faster); that changes the pixels, never the rewards.
+    """
+    import numpy as np
+
+    from dreaming_cli.envs import gl
+    from dreaming_cli.envs.factory import make_env
+    from dreaming_cli.errors import UserError
+    from dreaming_cli.training.episode import run_episode
+
+    if episodes <= 0:
+        raise UserError(f"--episodes must be positive, got {episodes}")
+    info = registry.resolve(name)
+    gl.select_gl_backend()
+    env = make_env(info.name, seed=seed, fast_render=True)
+    rng = np.random.default_rng(seed)
+    shape = env.action_spec().shape
+    returns = [
+        run_episode(env, lambda ts, first: rng.uniform(-1, 1, shape).astype(np.float32)).score
+        for _ in range(episodes)
+    ]
+    result = {"task": info.name, "policy": "uniform random", "episodes": episodes, "seed": seed,
+              "returns": returns, "mean": float(np.mean(returns)), "std": float(np.std(returns))}
+    if as_json:
+        click.echo(json.dumps(result, indent=2))
+    else:
+        click.echo(f"{info.name}: uniform random policy {result['mean']:.1f} ± {result['std']:.1f} "
+                   f"over {episodes} episodes (seed {seed})")
