@@ -166,6 +166,11 @@ def resolve(name: str) -> TaskInfo:
     raise UnknownTaskError(f"Unknown task {name!r}.{hint} See 'dreaming tasks list'.")
 
 
+def paper_task_names() -> tuple[str, ...]:
+    """The paper's 15 task names in the order of its Table I, without loading any task."""
+    return _PAPER_ORDER
+
+
 def paper_tasks() -> list[TaskInfo]:
     """The paper's 15 tasks (13 DMC, 2 custom) in the order of its Table I."""
     return [

@@ -1,0 +1,1 @@
+"""Reading finished (or running) run directories: the results table and the learning curves."""

@@ -1,0 +1,50 @@
+"""`dreaming report RUNS...`: the paper's results table (Table I) from run directories."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from dreaming_cli.errors import UserError
+
+
+@click.command()
+@click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--step", type=int, default=None,
+              help="Take each run's evaluations at or before this env step (default: each run's final step).")
+@click.option("--format", "fmt", type=click.Choice(["md", "csv", "latex"]), default="md", show_default=True,
+              help="Markdown, CSV (one line per cell, unrounded) or a LaTeX tabular.")
+@click.option("--episodes", type=int, default=10, show_default=True,
+              help="Evaluation episodes per run: the last N, counting back through the evaluations.")
+@click.option("--decimals", type=int, default=0, show_default=True, help="Decimals of mean and std (md, latex).")
+@click.option("--out", type=click.Path(path_type=Path), default=None, help="Write the table to FILE instead of stdout.")
+def report(runs, step, fmt, episodes, decimals, out):
+    """Tasks × methods table of RUNS (run directories, or folders searched for them).
+
+    Each cell: mean ± std over seeds × the last --episodes evaluation episodes, with
+    (seeds×episodes); the best mean of a task in bold; a missing cell as "—".
+    """
+    if step is not None and step < 0:
+        raise UserError(f"--step must be ≥ 0, got {step}")
+    if episodes < 1:
+        raise UserError(f"--episodes must be at least 1, got {episodes}")
+    if not 0 <= decimals <= 6:
+        raise UserError(f"--decimals must be between 0 and 6, got {decimals}")
+    if out is not None and not out.parent.resolve().is_dir():
+        raise UserError(f"Folder of --out does not exist: {out.parent}")
+    from dreaming_cli import fileio
+    from dreaming_cli.analysis import table as tables
+    from dreaming_cli.analysis.runs import load_runs
+
+    records, notes = load_runs(runs)
+    table = tables.build_table(records, step=step, episodes=episodes)
+    table.notes[:0] = notes
+    text = tables.render(table, fmt, decimals)
+    if fmt == "csv":  # the document stays machine-readable; md and LaTeX carry their notes
+        for note in table.notes:
+            click.echo(f"note: {note}", err=True)
+    if out is None:
+        click.echo(text, nl=False)
+    else:
+        fileio.atomic_write(out, lambda f: f.write(text.encode()))
+        click.echo(f"wrote {out} ({len(table.tasks)} tasks × {len(table.columns)} columns)", err=True)

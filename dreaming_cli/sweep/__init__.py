@@ -1,0 +1,1 @@
+"""Sweeps: a TOML grid of runs (`grid`), each run a `dreaming train` subprocess (`launch`)."""

@@ -1,0 +1,57 @@
+"""Every task as a gymnasium env: gymnasium's own checker on a DMC task and both custom tasks, the
+ids, seeding against `make_env`, and time-limit truncation."""
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from dreaming_cli.envs import registry
+from dreaming_cli.envs.factory import make_env
+from dreaming_cli.envs.gym_env import DreamingEnv, env_id, register_all
+
+
+@pytest.mark.parametrize("task", ["cartpole-swingup", "ur5-reach", "connector-insert"])
+def test_gymnasium_env_checker_passes(task):
+    env = gym.make(f"dreaming/{task}-v1", render_mode="rgb_array")
+    try:
+        check_env(env.unwrapped)
+        assert env.observation_space == gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
+        info = registry.resolve(task)
+        assert env.action_space == gym.spaces.Box(-1, 1, (info.action_dim,), np.float32)
+        env.reset(seed=0)
+        frame = env.render()
+        assert frame.dtype == np.uint8 and frame.shape == (256, 256 * len(info.cameras), 3)
+    finally:
+        env.close()
+
+
+def test_every_task_has_an_id():
+    ids = register_all()
+    names = [info.name for info in registry.all_tasks()]
+    assert ids == [f"dreaming/{name}-v{registry.resolve(name).version.split('.')[0]}" for name in names]
+    assert "dreaming/cup-catch-v1" in ids and "dreaming/ur5-reach-v1" in ids
+    assert all(i in gym.registry for i in ids)
+    assert env_id(registry.resolve("walker-run")) == "dreaming/walker-run-v1"
+
+
+def test_reset_seed_gives_make_envs_episodes():
+    env = DreamingEnv("reacher-easy")
+    reference = make_env("reacher-easy", seed=7).reset().observation["image"]
+    first, _ = env.reset(seed=7)
+    env.step(env.action_space.sample())
+    other, _ = env.reset(seed=8)
+    again, _ = env.reset(seed=7)
+    np.testing.assert_array_equal(first, reference)
+    np.testing.assert_array_equal(again, reference)
+    assert not np.array_equal(other, reference)  # another goal
+    env.close()
+
+
+def test_the_time_limit_truncates_and_never_terminates():
+    env = gym.make("dreaming_cli.envs.gym_env:dreaming/cartpole-swingup-v1", time_limit=10)
+    env.reset(seed=0)
+    ends = [env.step(np.zeros(1, np.float32))[2:4] for _ in range(5)]  # 10 env steps, repeat 2
+    assert ends == [(False, False)] * 4 + [(False, True)]
+    env.close()

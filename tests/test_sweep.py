@@ -1,0 +1,140 @@
+"""`dreaming sweep`: the shipped grids, a checked TOML schema, a failing run that does not stop
+the others, and a two-run smoke sweep on a local Ray instance."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from dreaming_cli.config import build_config, to_dict
+from dreaming_cli.errors import UserError
+from dreaming_cli.sweep.grid import load_sweep
+
+REPO = Path(__file__).resolve().parents[1]
+PAPER_TASKS = [
+    "cup-catch", "reacher-hard", "finger-turn-hard", "ur5-reach", "connector-insert",
+    "reacher-easy", "finger-turn-easy", "finger-spin", "pendulum-swingup", "acrobot-swingup",
+    "cartpole-swingup-sparse", "quadruped-walk", "walker-walk", "cheetah-run", "hopper-hop",
+]
+TINY = """
+preset = "smoke"
+steps = 200
+tasks = ["cartpole-balance"]
+methods = {methods}
+seeds = [0]
+cpus_per_run = 1
+set = {{ "env.fast_render" = true }}
+"""
+
+
+def dreaming(*args, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "dreaming_cli", *map(str, args)], check=False, capture_output=True,
+                          text=True, timeout=timeout, env={**os.environ, "COLUMNS": "200"})
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "grid.toml"
+    path.write_text(text)
+    return path
+
+
+def test_paper_grid_is_table_one(tmp_path):
+    sweep = load_sweep(REPO / "sweeps" / "paper.toml", tmp_path)
+    assert len(sweep.runs) == 15 * 3 * 4
+    assert {r.task for r in sweep.runs} == set(PAPER_TASKS)
+    assert {r.method for r in sweep.runs} == {"dreaming", "dreamer", "dreamer-nce"}
+    assert {r.seed for r in sweep.runs} == {0, 1, 2, 3}
+    assert {r.steps for r in sweep.runs if r.task == "cup-catch"} == {100_000}
+    assert {r.steps for r in sweep.runs if r.task != "cup-catch"} == {500_000}
+    run = sweep.runs[0]
+    assert run.logdir == tmp_path / "cup-catch" / "dreaming" / "seed0"
+    assert run.train_args()[:2] == ["train", "cup-catch"] and run.preset == "paper"
+
+
+def test_ablation_grid_is_tables_two_to_four(tmp_path):
+    sweep = load_sweep(REPO / "sweeps" / "ablations.toml", tmp_path)
+    assert {r.task for r in sweep.runs} == {"cup-catch", "reacher-hard", "finger-turn-hard"}
+    assert {r.method for r in sweep.runs} == {"dreaming"}
+    variants = {r.variant: dict(r.overrides) for r in sweep.runs}
+    assert variants == {
+        "": {}, "shared": {"objective.contrast_dynamics": "shared"},
+        "augment-none": {"objective.augment": "none"}, "augment-jitter": {"objective.augment": "jitter"},
+        "augment-crop+jitter": {"objective.augment": "crop+jitter"},
+        "K1": {"objective.overshoot": "1"}, "K5": {"objective.overshoot": "5"}, "K7": {"objective.overshoot": "7"},
+    }
+    assert len(sweep.runs) == 3 * 8 * 4
+    assert tmp_path / "reacher-hard" / "dreaming-K5" / "seed2" in {r.logdir for r in sweep.runs}
+    # the default runs are paper.toml's: one sweep's finished runs are the other's skipped ones
+    paper = {r.logdir for r in load_sweep(REPO / "sweeps" / "paper.toml", tmp_path).runs}
+    assert {r.logdir for r in sweep.runs if not r.variant} <= paper
+
+
+@pytest.mark.parametrize("text, message", [
+    ('tasks = ["cup-catch"]\nmethods = ["dreaming"]\nseeds = [0]\nseed = 1', "unknown key seed"),
+    ('tasks = ["cup-catch"]\nmethods = ["dreamr"]\nseeds = [0]', "unknown method 'dreamr'"),
+    ('tasks = ["cup-cach"]\nmethods = ["dreaming"]\nseeds = [0]', "Unknown task 'cup-cach'"),
+    ('tasks = ["cup-catch"]\nmethods = ["dreaming"]', "'seeds' is required"),
+    ('tasks = ["cup-catch"]\nmethods = ["dreaming"]\nseeds = [0]\nset = {"model.depth" = 3}', "model.depth"),
+    ('tasks = ["cup-catch"]\nseeds = [0]\n[[variants]]\noverkill = 1', "unknown key overkill"),
+    ('tasks = ["cup-catch"]\nseeds = [0]\n[[variants]]\novershoot = 5', "needs a 'name'"),
+    ('tasks = ["cup-catch"]\nseeds = [0]\n[[variants]]\nname = "a/b"\novershoot = 5', "'name' must be"),
+    ('tasks = ["cup-catch"]\nmethods = ["dreaming"]\nseeds = [0, 0]', "listed twice"),
+    ('tasks = ["cup-catch"]\nseeds = [0]', "no runs"),
+    ('tasks = ["cup-catch"]\nmethods = ["dreaming"]\nseeds = [0]\nsteps = 0', "positive"),
+    ('tasks = "cup-catch"', "must be a list of str"),
+    ('tasks = [', "not valid TOML"),
+])
+def test_bad_grids_are_one_line_errors(tmp_path, text, message):
+    with pytest.raises(UserError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        load_sweep(write(tmp_path, text), tmp_path / "runs")
+
+
+def test_aliases_nested_set_tables_and_nameless_variants(tmp_path):
+    sweep = load_sweep(write(tmp_path, """
+        preset = "smoke"
+        tasks = ["ball_in_cup-catch"]
+        methods = ["dreaming"]
+        seeds = [0, 1]
+        set = { objective = { free_nats = 2.5 }, "train.batch_size" = 8 }
+        [[variants]]
+        method = "dreamer"
+        seeds = [3]
+    """), tmp_path)
+    assert [r.name for r in sweep.runs] == ["cup-catch/dreaming/seed0", "cup-catch/dreaming/seed1",
+                                            "cup-catch/dreamer/seed3"]
+    assert dict(sweep.runs[0].overrides) == {"objective.free_nats": "2.5", "train.batch_size": "8"}
+    assert sweep.runs[0].steps == 400 and sweep.cpus_per_run is None  # the preset's steps
+
+
+def test_a_failed_run_is_reported_and_the_others_still_run(tmp_path):
+    grid = write(tmp_path, TINY.format(methods='["dreaming", "dreamer"]'))
+    root = tmp_path / "runs"
+    poisoned = root / "cartpole-balance" / "dreamer" / "seed0"
+    poisoned.mkdir(parents=True)  # a different run already lives here: `dreaming train` refuses it
+    other = build_config("smoke", task="walker-walk")
+    (poisoned / "config.json").write_text(json.dumps(to_dict(other)))
+    assert "nothing" in dreaming("sweep", grid, "--root", root, "--dry-run").stdout
+    result = dreaming("sweep", grid, "--root", root, "--workers", 2)
+    assert result.returncode == 1, result.stdout + result.stderr
+    summary = {line.split("│")[1].strip(): line for line in result.stdout.splitlines() if "seed0" in line}
+    assert "finished" in summary["cartpole-balance/dreaming/seed0"]
+    assert "failed" in summary["cartpole-balance/dreamer/seed0"] and " 2 " in summary["cartpole-balance/dreamer/seed0"]
+    assert "Error:" in (poisoned / "train.log").read_text()
+    assert "1 of 2 runs failed" in result.stderr
+
+
+def test_two_run_smoke_sweep_on_a_local_ray_instance(tmp_path):
+    grid = write(tmp_path, TINY.format(methods='["dreaming", "dreamer"]'))
+    root = tmp_path / "runs"
+    result = dreaming("sweep", grid, "--root", root, "--backend", "ray", "--workers", 2)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert result.stdout.count("finished") == 2
+    for method in ("dreaming", "dreamer"):
+        rows = (root / "cartpole-balance" / method / "seed0" / "metrics.jsonl").read_text().splitlines()
+        assert json.loads(rows[-1])["final"] == 1.0
+    again = dreaming("sweep", grid, "--root", root, "--backend", "ray", "--workers", 2)
+    assert again.returncode == 0 and again.stdout.count("skipped") == 2  # Ray is not even started

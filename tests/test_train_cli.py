@@ -1,0 +1,94 @@
+"""`dreaming train` and `dreaming eval` end to end on the smoke preset, and the checkpoint round trip."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dreaming_cli.config import METHODS, build_config
+from dreaming_cli.training.checkpoint import load_checkpoint
+from dreaming_cli.training.metrics import read_metrics
+from dreaming_cli.training.restore import restore_agent
+from dreaming_cli.training.run_dir import RunDir
+from dreaming_cli.training.trainer import Trainer
+
+
+def dreaming(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "dreaming_cli", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def smoke_runs(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("runs")
+    runs = {}
+    for method in METHODS:
+        run = root / method
+        done = dreaming("train", "cartpole-balance", "--preset", "smoke", "--method", method,
+                        "--logdir", str(run))
+        assert done.returncode == 0, done.stderr
+        runs[method] = run
+    return runs
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_smoke_training_writes_the_run_directory(smoke_runs, method):
+    run = RunDir(smoke_runs[method])
+    config = json.loads(run.config.read_text())
+    assert config["objective"]["method"] == method and config["task"] == "cartpole-balance"
+    episodes = sorted(run.episodes.glob("*.npz"))
+    assert len(episodes) == 4  # 400 env steps / 100 per smoke episode
+    with np.load(episodes[0], allow_pickle=False) as ep:
+        size = 72 if method == "dreaming" else 64  # stored larger where the objective crops
+        assert ep["image"].shape == (51, size, size, 3) and ep["image"].dtype == np.uint8
+    assert list(run.root.glob("tensorboard/events.out.tfevents.*"))
+    rows = read_metrics(run.metrics)
+    assert [r["step"] for r in rows] == sorted(r["step"] for r in rows)
+    trained = [r for r in rows if "loss/model" in r]
+    assert trained and all(np.isfinite(r["loss/model"]) for r in trained)
+    if method == "dreaming":
+        assert {"loss/nce_0", "loss/nce_3", "loss/kl_3"} <= set(trained[-1])
+    final = load_checkpoint(run.checkpoints / "latest.pt")
+    assert final["counters"]["finished"] and final["counters"]["step"] == 400
+    assert rows[-1]["final"] == 1.0 and len(rows[-1]["eval/returns"]) == 1
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_eval_scores_a_checkpoint_reproducibly(smoke_runs, method, tmp_path):
+    ckpt = smoke_runs[method] / "checkpoints" / "latest.pt"
+    outs = []
+    for name in ("a.json", "b.json"):
+        done = dreaming("eval", str(ckpt), "--episodes", "2", "--seed", "7", "--json", str(tmp_path / name))
+        assert done.returncode == 0, done.stderr
+        assert "mean ± std" in done.stdout
+        outs.append(json.loads((tmp_path / name).read_text()))
+    assert outs[0]["returns"] == outs[1]["returns"] and len(outs[0]["returns"]) == 2
+    assert outs[0]["mean"] == pytest.approx(np.mean(outs[0]["returns"]))
+    assert outs[0]["std"] == pytest.approx(np.std(outs[0]["returns"]))
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_save_load_act_round_trip_gives_identical_actions(method, tmp_path):
+    cfg = build_config("smoke", {"objective.method": method, "train.steps": 200})
+    trainer = Trainer(cfg, RunDir(tmp_path))
+    trainer.run_training()  # real episodes, real updates, a final checkpoint
+    restored = restore_agent(trainer.checkpoints.latest(), device=torch.device("cpu"))
+    original = trainer.agent.eval()
+    for (name, a), (_, b) in zip(original.state_dict().items(), restored.agent.state_dict().items()):
+        assert torch.equal(a, b), name
+    images = np.random.default_rng(0).integers(0, 256, (6, 1, cfg.render_size, cfg.render_size, 3), np.uint8)
+
+    def actions(agent):  # the filter samples s_t, so both rollouts draw the same noise
+        torch.manual_seed(0)
+        state, out = None, []
+        for image in images:
+            action, state = agent.act(image, state, explore=False)
+            out.append(action)
+        return np.stack(out)
+
+    np.testing.assert_array_equal(actions(original), actions(restored.agent))
