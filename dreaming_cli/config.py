@@ -6,6 +6,7 @@ the fields they name. A run's merged config is saved in its run directory as `co
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import typing
 from dataclasses import dataclass, field
@@ -207,7 +208,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "behavior.horizon": 10,
     },
     "smoke": {
-        # The whole loop in seconds, for tests.
+        # The whole loop in seconds, for tests. No shadows: rendering was most of a smoke run.
+        "env.fast_render": True,
         "model.cnn_depth": 4,
         "model.deter": 16,
         "model.stoch": 4,
@@ -239,14 +241,21 @@ def _section(cfg: Config, dotted: str) -> tuple[Any, str]:
     obj: Any = cfg
     for name in parts[:-1]:
         if not dataclasses.is_dataclass(obj) or name not in _field_names(obj):
-            raise ConfigError(f"Unknown config key '{dotted}'. Known keys: {', '.join(all_keys())}")
+            raise _unknown_key(dotted)
         obj = getattr(obj, name)
     leaf = parts[-1]
     if not dataclasses.is_dataclass(obj) or leaf not in _field_names(obj) or dataclasses.is_dataclass(
         getattr(obj, leaf)
     ):
-        raise ConfigError(f"Unknown config key '{dotted}'. Known keys: {', '.join(all_keys())}")
+        raise _unknown_key(dotted)
     return obj, leaf
+
+
+def _unknown_key(dotted: str) -> ConfigError:
+    keys = all_keys()
+    close = difflib.get_close_matches(dotted, keys, n=3, cutoff=0.75)
+    hint = f" Did you mean: {', '.join(close)}?" if close else ""
+    return ConfigError(f"Unknown config key '{dotted}'.{hint} Known keys: {', '.join(keys)}")
 
 
 def _field_names(obj: Any) -> set[str]:
