@@ -13,7 +13,7 @@ import os
 import secrets
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import BinaryIO
 
@@ -22,6 +22,8 @@ from dreaming_cli.errors import UserError
 TEMP_SUFFIX = ".tmp"
 MIN_FREE_BYTES = 50 * 2**20
 """Refuse to start a run with less free space than this: the first episode file would not fit."""
+WRITE_PROBE = "write-probe"
+"""The file `check_writable` writes (as a temp file) and removes."""
 
 
 def atomic_write(path: str | os.PathLike[str], write_fn: Callable[[BinaryIO], object]) -> None:
@@ -83,7 +85,7 @@ def check_writable(directory: str | os.PathLike[str], min_free_bytes: int = MIN_
     directory = Path(directory)
     try:
         directory.mkdir(parents=True, exist_ok=True)
-        probe = temp_path_for(directory / "write-probe")
+        probe = temp_path_for(directory / WRITE_PROBE)
         try:
             with open(probe, "wb") as f:
                 f.write(b"dreaming write probe\n")
@@ -103,19 +105,25 @@ def check_writable(directory: str | os.PathLike[str], min_free_bytes: int = MIN_
         )
 
 
-def cleanup_temp_files(directory: str | os.PathLike[str], *, min_age_s: float = 300.0) -> list[Path]:
+def cleanup_temp_files(
+    directory: str | os.PathLike[str], *, min_age_s: float = 300.0, targets: Iterable[str] | None = None,
+) -> list[Path]:
     """Remove '.*.tmp' files a killed run left in `directory` (not recursive); return them.
 
     Only files untouched for `min_age_s` go: a temp file that is younger may belong to a writer
     that is still running (say `dreaming eval` started beside a live `train`), and deleting it
-    would make that writer's rename fail.
+    would make that writer's rename fail. `targets` limits the sweep to the temp files of those
+    file names (a writer that holds the lock on them may pass min_age_s=0).
     """
     directory = Path(directory)
     if not directory.is_dir():
         return []
     removed = []
     now = time.time()
+    prefixes = None if targets is None else tuple(f".{name}." for name in targets)
     for tmp in directory.glob(f".*{TEMP_SUFFIX}"):
+        if prefixes is not None and not tmp.name.startswith(prefixes):
+            continue
         try:
             if not tmp.is_file() or now - tmp.stat().st_mtime < min_age_s:
                 continue
@@ -124,3 +132,29 @@ def cleanup_temp_files(directory: str | os.PathLike[str], *, min_age_s: float = 
             continue  # another cleaner, or the writer itself, got there first
         removed.append(tmp)
     return removed
+
+
+@contextlib.contextmanager
+def exclusive_lock(path: str | os.PathLike[str], what: str) -> Iterator[None]:
+    """Hold an advisory lock on `path` (created if missing) for the `with` block, or raise
+    UserError if another process holds it. The OS drops the lock when its holder dies, kill -9
+    included, so a killed run never leaves its folder locked. Where there is no `fcntl`
+    (Windows) the block runs unguarded."""
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            raise UserError(f"{what} is in use by another process (pid {holder}); wait for it to "
+                            "finish or stop it first") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)  # for the message above; the lock is the flock
+        yield
+    finally:
+        os.close(fd)

@@ -6,8 +6,9 @@ from pathlib import Path
 
 import click
 
-from dreaming_cli.config import METHODS, PRESETS, build_config, from_dict, parse_overrides, to_dict
+from dreaming_cli.config import METHODS, PRESETS, Config, build_config, from_dict, parse_overrides, to_dict
 from dreaming_cli.errors import ConfigError, UserError
+from dreaming_cli.training.run_dir import RunDir, default_run_dir
 
 
 def _flatten(data: dict, prefix: str = "") -> dict:
@@ -20,10 +21,14 @@ def _flatten(data: dict, prefix: str = "") -> dict:
     return out
 
 
+MAY_CHANGE_ON_RESUME = ("train.steps", "device")
+"""A larger `train.steps` extends a run; a run may resume on another device."""
+
+
 def _check_same_run(saved: dict, new: dict, run_root: Path) -> None:
-    """A run directory resumes only the run it holds; `train.steps` may grow to extend it."""
+    """A run directory resumes only the run it holds (up to MAY_CHANGE_ON_RESUME)."""
     a, b = _flatten(saved), _flatten(new)
-    differ = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k != "train.steps")
+    differ = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in MAY_CHANGE_ON_RESUME)
     if differ:
         raise ConfigError(
             f"{run_root} holds a run with a different config ({', '.join(differ[:5])}); "
@@ -46,7 +51,6 @@ def train(task, method, steps, seed, preset, overrides, contrast_dynamics, augme
     """Train an agent on TASK (see `dreaming tasks list`)."""
     from dreaming_cli import fileio
     from dreaming_cli.envs import gl, registry
-    from dreaming_cli.training.run_dir import RunDir, default_run_dir
 
     info = registry.resolve(task)
     if steps is not None and steps <= 0:
@@ -57,12 +61,19 @@ def train(task, method, steps, seed, preset, overrides, contrast_dynamics, augme
     cfg = build_config(preset, parse_overrides(overrides), **top)
     root = logdir or default_run_dir(Path("runs"), cfg.task, cfg.objective.method, cfg.seed)
     run = RunDir(root)
-    fileio.check_writable(run.root)
-    if run.config.exists():
-        _check_same_run(json.loads(run.config.read_text()), to_dict(cfg), run.root)
-        from_dict(to_dict(cfg))  # the merged config must round-trip before anything runs
-    gl.select_gl_backend()
+    gl.select_gl_backend()  # the checks that write nothing come before the first write
+    from dreaming_cli.training.trainer import resolve_device
 
+    resolve_device(cfg.device)
+    fileio.check_writable(run.root)
+    with fileio.exclusive_lock(run.lock, f"Run directory {run.root}"):
+        if run.config.exists():
+            _check_same_run(json.loads(run.config.read_text()), to_dict(cfg), run.root)
+            from_dict(to_dict(cfg))  # the merged config must round-trip before anything runs
+        _train(cfg, run, preset)
+
+
+def _train(cfg: Config, run: RunDir, preset: str) -> None:
     from rich.console import Console
 
     from dreaming_cli.training.trainer import Trainer, save_config

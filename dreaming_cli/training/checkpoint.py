@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import collections
 import importlib.metadata
+import io
 import os
 import pickle
 import random
@@ -54,7 +55,11 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
         raise ValueError(f"Checkpoint payload may not set the reserved keys {clash}")
     _check_plain(payload, "payload")
     document = {"format": FORMAT, "format_version": FORMAT_VERSION, "package_version": package_version(), **payload}
-    fileio.atomic_write(path, lambda f: torch.save(document, f))
+    # Serialised in memory first: torch.save turns a failed file write (a full disk) into a
+    # RuntimeError that hides the errno, while the file write below raises the OSError itself.
+    buffer = io.BytesIO()
+    torch.save(document, buffer)
+    fileio.atomic_write(path, lambda f: f.write(buffer.getbuffer()))
 
 
 def _check_plain(obj: Any, where: str) -> None:

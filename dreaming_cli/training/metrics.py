@@ -15,7 +15,7 @@ import json
 import math
 import os
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -101,12 +101,13 @@ class MetricsLogger:
                 if isinstance(value, float):
                     writer.add_scalar(name, value, global_step=step)
 
-    def truncate_after(self, step: int) -> None:
-        """Keep only rows with row step <= `step` (the checkpoint being resumed; -1 keeps none),
-        rewriting the file atomically, and purge TensorBoard events after `step`."""
+    def truncate_after(self, step: int, *, keep: Callable[[dict[str, Any]], bool] | None = None) -> None:
+        """Keep only rows with row step <= `step` (the checkpoint being resumed; -1 keeps none)
+        and, if given, `keep(row)`, rewriting the file atomically; purge TensorBoard events after
+        `step`."""
         self._file.close()
         rows, _ = _read_rows(self.path)
-        kept = [row for row in rows if row["step"] <= step]
+        kept = [row for row in rows if row["step"] <= step and (keep is None or keep(row))]
         text = "".join(json.dumps(row) + "\n" for row in kept)
         fileio.atomic_write(self.path, lambda f: f.write(text.encode()))
         self._file = self._open_for_append()

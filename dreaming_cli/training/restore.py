@@ -1,6 +1,8 @@
 """Rebuilding a task and an agent from a checkpoint file alone (eval, video)."""
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -9,7 +11,7 @@ import torch
 from dreaming_cli.agent.agent import Agent, build_agent
 from dreaming_cli.config import Config, from_dict
 from dreaming_cli.errors import CheckpointError, UserError
-from dreaming_cli.training.checkpoint import load_checkpoint
+from dreaming_cli.training.checkpoint import load_checkpoint, package_version
 
 
 @dataclass
@@ -22,12 +24,23 @@ class Restored:
 
 def restore_agent(path: Path, *, device: torch.device) -> Restored:
     ckpt = load_checkpoint(path)
-    try:
+    with checkpoint_matches(path, ckpt):
         cfg = from_dict(ckpt["config"])
         agent = build_agent(cfg, action_dim=int(ckpt["action_dim"]), device=device)
         agent.load_state_dict(ckpt["agent"])
-    except (KeyError, RuntimeError, UserError) as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise CheckpointError(f"{path} does not match this version's agent: {first}") from exc
     agent.eval()
     return Restored(cfg, agent, ckpt, Path(path))
+
+
+@contextlib.contextmanager
+def checkpoint_matches(path: Path, ckpt: dict) -> Iterator[None]:
+    """Turn a checkpoint whose contents this version's agent can't take into a one-line
+    CheckpointError saying which version wrote it."""
+    try:
+        yield
+    except (KeyError, TypeError, ValueError, RuntimeError, UserError) as exc:
+        detail = " ".join(str(exc).split()) or type(exc).__name__
+        detail = detail if len(detail) <= 200 else detail[:197] + "..."
+        raise CheckpointError(
+            f"{path} (written by dreaming {ckpt.get('package_version', '?')}) does not match this "
+            f"version's agent (dreaming {package_version()}): {detail}") from exc

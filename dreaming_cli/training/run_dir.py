@@ -28,3 +28,8 @@ class RunDir:
     @property
     def checkpoints(self) -> Path:
         return self.root / "checkpoints"
+
+    @property
+    def lock(self) -> Path:
+        """Held (flock) by the `dreaming train` writing this run; no other may write it meanwhile."""
+        return self.root / "run.lock"

@@ -26,6 +26,7 @@ from dreaming_cli.training.checkpoint import CheckpointDir, load_checkpoint, res
 from dreaming_cli.training.episode import agent_policy, run_episode
 from dreaming_cli.training.metrics import MetricsLogger
 from dreaming_cli.training.progress import Progress
+from dreaming_cli.training.restore import checkpoint_matches
 from dreaming_cli.training.run_dir import RunDir
 
 EVAL_SEED_OFFSET = 10_000
@@ -115,10 +116,11 @@ class Trainer:
 
     def restore(self, path: Path) -> None:
         ckpt = load_checkpoint(path)
-        self.agent.load_state_dict(ckpt["agent"])
-        self.agent.load_optimizer_state(ckpt["optimizers"])
-        restore_rng_states(ckpt["rng"], self.rng)
-        self.counters = Counters(**ckpt["counters"])
+        with checkpoint_matches(path, ckpt):
+            self.agent.load_state_dict(ckpt["agent"])
+            self.agent.load_optimizer_state(ckpt["optimizers"])
+            restore_rng_states(ckpt["rng"], self.rng)
+            self.counters = Counters(**ckpt["counters"])
 
     def save(self) -> Path:
         return self.checkpoints.save(self.counters.step, self.payload())
@@ -133,20 +135,25 @@ class Trainer:
 
     # ---- the loop ------------------------------------------------------------------------
     def run_training(self, console=None) -> Counters:
+        """Train to `train.steps`, resuming what the run directory holds. The caller holds the
+        run's lock (`RunDir.lock`), so no other process writes these folders meanwhile."""
         cfg, c = self.cfg, self.counters
-        for folder in (self.run.root, self.run.checkpoints):
-            fileio.cleanup_temp_files(folder)
+        self._remove_stale_temp_files()
         latest = self.checkpoints.latest()
         if latest is not None:
             self.restore(latest)
             c = self.counters
+        restored_step, restored_finished = c.step, c.finished
         self.replay.load()
         # Episodes finished after the checkpoint are kept, and the step counter follows them.
         c.step = max(c.step, self.replay.num_steps * cfg.env.action_repeat)
         c.episodes = max(c.episodes, self.replay.num_episodes)
         c.finished = c.finished and c.step >= cfg.train.steps  # a larger --steps extends the run
+        # Rows after the resumed step are redone; so is a final row whose checkpoint a kill lost.
+        final_saved = restored_finished and restored_step == c.step
         logger = MetricsLogger(self.run.root)
-        logger.truncate_after(c.step)
+        logger.truncate_after(
+            c.step, keep=lambda row: final_saved or row["step"] < c.step or "final" not in row)
         env = env_from_config(cfg, seed=cfg.seed * 1_000_003 + c.episodes)
         progress = Progress(total=cfg.train.steps, start=c.step, console=console)
         try:
@@ -158,6 +165,15 @@ class Trainer:
         finally:
             logger.close()
         return c
+
+    def _remove_stale_temp_files(self) -> None:
+        """Temp files of a killed run, whatever their age: under the run's lock none is live.
+        (The root's other temp files may be a live `dreaming eval --json`'s: they age out.)"""
+        for folder in (self.run.episodes, self.run.checkpoints):
+            fileio.cleanup_temp_files(folder, min_age_s=0)
+        ours = (self.run.config.name, self.run.metrics.name, fileio.WRITE_PROBE)
+        fileio.cleanup_temp_files(self.run.root, min_age_s=0, targets=ours)
+        fileio.cleanup_temp_files(self.run.root)
 
     def _episode(self, env: dm_env.Environment, logger: MetricsLogger, progress: Progress) -> None:
         cfg, c = self.cfg, self.counters
@@ -180,18 +196,20 @@ class Trainer:
         started = time.perf_counter()
         episode = run_episode(env, policy, on_step=on_step)
         fps = episode.length * cfg.env.action_repeat / (time.perf_counter() - started)
-        self.replay.add_episode(episode.finish())
         c.episodes += 1
         self.last["train/return"] = episode.score
         row = {"train/return": episode.score, "train/length": episode.length * cfg.env.action_repeat,
-               "train/episodes": c.episodes, "replay/steps": self.replay.num_steps, "perf/fps": fps,
-               "train/updates": c.updates}
+               "train/episodes": c.episodes, "replay/steps": self.replay.num_steps + episode.length,
+               "perf/fps": fps, "train/updates": c.updates}
         row.update(self._flush_pending())
         if c.step >= c.next_eval:
             row.update(self._evaluate(cfg.train.eval_episodes))
             while c.next_eval <= c.step:
                 c.next_eval += cfg.train.eval_every
+        # The row before the episode file: a kill between them drops the row on resume (its step
+        # is past the episodes on disk) rather than keeping an episode without its row.
         logger.log(c.step, row)
+        self.replay.add_episode(episode.finish())
         progress.update_info(self._info())
         if c.step >= c.next_checkpoint and c.step < cfg.train.steps:
             self.save()
