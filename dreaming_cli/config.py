@@ -360,6 +360,17 @@ def to_dict(cfg: Config) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
+def flatten(data: typing.Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested config dict as {"section.key": value}, the spelling of `--set`."""
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, typing.Mapping):
+            out.update(flatten(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = value
+    return out
+
+
 def from_dict(data: dict[str, Any]) -> Config:
     """Rebuilds a Config from `to_dict` output (a checkpoint's or a run's config.json)."""
     cfg = Config()

@@ -21,7 +21,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from dreaming_cli.config import METHODS, Config, to_dict
+from dreaming_cli.config import METHODS, Config, flatten, to_dict
 from dreaming_cli.errors import UserError
 from dreaming_cli.training.metrics import METRICS_FILE, read_metrics
 from dreaming_cli.training.run_dir import RunDir
@@ -166,16 +166,6 @@ class RunRecord:
         for e in self.evals:
             by_step.setdefault(e.step, []).extend(e.returns)
         return [(s, sum(v) / len(v)) for s, v in sorted(by_step.items()) if v]
-
-
-def flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in data.items():
-        if isinstance(value, Mapping):
-            out.update(flatten(value, f"{prefix}{key}."))
-        else:
-            out[prefix + key] = value
-    return out
 
 
 def _finite(values: Iterable[Any]) -> tuple[float, ...]:

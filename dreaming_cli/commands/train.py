@@ -6,19 +6,11 @@ from pathlib import Path
 
 import click
 
-from dreaming_cli.config import METHODS, PRESETS, Config, build_config, from_dict, parse_overrides, to_dict
+from dreaming_cli.config import (
+    METHODS, PRESETS, Config, build_config, flatten, from_dict, parse_overrides, to_dict,
+)
 from dreaming_cli.errors import ConfigError, UserError
 from dreaming_cli.training.run_dir import RunDir, default_run_dir
-
-
-def _flatten(data: dict, prefix: str = "") -> dict:
-    out = {}
-    for key, value in data.items():
-        if isinstance(value, dict):
-            out.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            out[prefix + key] = value
-    return out
 
 
 MAY_CHANGE_ON_RESUME = ("train.steps", "device")
@@ -27,7 +19,7 @@ MAY_CHANGE_ON_RESUME = ("train.steps", "device")
 
 def _check_same_run(saved: dict, new: dict, run_root: Path) -> None:
     """A run directory resumes only the run it holds (up to MAY_CHANGE_ON_RESUME)."""
-    a, b = _flatten(saved), _flatten(new)
+    a, b = flatten(saved), flatten(new)
     differ = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in MAY_CHANGE_ON_RESUME)
     if differ:
         raise ConfigError(
