@@ -24,7 +24,8 @@ def raw_floor(name: str, *, size: int, agent_steps: int, repeat: int = 2) -> flo
     camera = info.cameras
     start = time.perf_counter()
     for _ in range(agent_steps):
-        action = rng.uniform(spec.minimum, spec.maximum).astype(np.float32)
+        low, high = (np.broadcast_to(b, spec.shape) for b in (spec.minimum, spec.maximum))
+        action = rng.uniform(low, high).astype(np.float32)
         for _ in range(repeat):
             ts = inner.step(action)
             if ts.last():

@@ -64,6 +64,7 @@ def main() -> None:
                                   f"{r['peak_rss_gb']:.2f}")
                     console.print(f"  measured {label} {batch}×{length}: {r['update_s']:.2f} s", highlight=False)
         console.print(table)
+        args.out.write_text(json.dumps(results, indent=2))  # kept if a later section fails
     if "collection" not in args.skip:
         from benchmarks.collection import pipeline, raw_floor
 

@@ -97,6 +97,9 @@ class ObjectiveConfig:
     """Weight of the reward log-likelihood."""
     probe_decoder: bool = True
     """Train a decoder on detached features for open-loop videos (no gradient reaches the model)."""
+    probe_every: int = 10
+    """Train the probe decoder on every N-th update only: it serves videos, and training it on
+    every update would nearly double Dreaming's update time (10.0 s vs 5.6 s, paper config)."""
 
 
 @dataclass
@@ -339,6 +342,7 @@ def validate(cfg: Config) -> None:
             f"Unknown contrast dynamics '{obj.contrast_dynamics}'. Choices: linear, shared",
         ),
         (obj.overshoot >= 0, "objective.overshoot must be ≥ 0"),
+        (obj.probe_every > 0, "objective.probe_every must be positive"),
         (cfg.train.steps > 0, f"train.steps must be positive, got {cfg.train.steps}"),
         (cfg.train.batch_size > 0, "train.batch_size must be positive"),
         (obj.kl_shift in (0, 1), "objective.kl_shift must be 0 (SPEC) or 1 (paper's indexing)"),

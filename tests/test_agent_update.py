@@ -210,3 +210,20 @@ def test_act_returns_bounded_actions_and_carries_state():
     action2, state2 = agent.act(images.numpy(), state, explore=True)
     assert (abs(action2) <= 1).all()
     assert not torch.equal(state2.latent.deter, state.latent.deter)
+
+
+def test_probe_trains_on_every_nth_update_only():
+    cfg = build_config("smoke", {"objective.probe_every": 3})
+    agent = build_agent(cfg, action_dim=ACTION_DIM, device="cpu")
+    torch.manual_seed(0)
+    b, length, size = 2, 5, cfg.render_size
+    batch = Batch(torch.randint(0, 256, (b, length, size, size, 3), dtype=torch.uint8),
+                  torch.rand(b, length, ACTION_DIM) * 2 - 1, torch.rand(b, length))
+    trained = []
+    for _ in range(6):
+        before = [p.clone() for p in agent.probe.parameters()]
+        metrics = agent.update(batch)
+        changed = any(not torch.equal(a, p) for a, p in zip(before, agent.probe.parameters()))
+        assert changed == ("loss/probe" in metrics)
+        trained.append(changed)
+    assert trained == [True, False, False, True, False, False]

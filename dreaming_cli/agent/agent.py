@@ -41,11 +41,13 @@ class Agent(nn.Module):
         self, *, world_model: WorldModel, objective: Objective, behavior: Behavior,
         probe: Decoder | None, model_lr: float, actor_lr: float, value_lr: float,
         probe_lr: float, eps: float, grad_clip: float, expl_noise: float, amp: bool = False,
+        probe_every: int = 1,
     ):
         super().__init__()
         self.world_model, self.objective, self.behavior, self.probe = (
             world_model, objective, behavior, probe)
         self.grad_clip, self.expl_noise, self.amp = grad_clip, expl_noise, amp
+        self.probe_every, self._updates = probe_every, 0
         model_params = list(world_model.parameters()) + list(objective.parameters())
         adam = lambda params, lr: torch.optim.Adam(params, lr=lr, eps=eps)  # noqa: E731
         self.optimizers = {
@@ -111,7 +113,7 @@ class Agent(nn.Module):
             model_loss, metrics, post, filtered = self.objective.loss(self.world_model, batch)
         self._check_finite(metrics)
         metrics["grad/model"] = self._step("model", model_loss)
-        if self.probe is not None:
+        if self.probe is not None and self._updates % self.probe_every == 0:
             with self._autocast():
                 probe_loss = image_nll(self.probe, post.feat.detach(), filtered.detach())
             metrics["loss/probe"] = probe_loss.detach()
@@ -125,6 +127,7 @@ class Agent(nn.Module):
         self._check_finite({"loss/actor": actor_loss, "loss/value": value_loss})
         metrics["grad/actor"] = self._step("actor", actor_loss)
         metrics["grad/value"] = self._step("value", value_loss)
+        self._updates += 1
         metrics.update({
             "loss/actor": actor_loss, "loss/value": value_loss,
             "imagine/return": returns.mean(), "imagine/action_std": self._action_std(feat),
@@ -181,5 +184,6 @@ def build_agent(cfg: Config, *, action_dim: int, device: torch.device | str) -> 
         world_model=world_model, objective=objective, behavior=behavior, probe=probe,
         model_lr=opt.model_lr, actor_lr=opt.actor_lr, value_lr=opt.value_lr,
         probe_lr=opt.probe_lr, eps=opt.eps, grad_clip=opt.grad_clip,
-        expl_noise=cfg.train.expl_noise, amp=cfg.train.amp)
+        expl_noise=cfg.train.expl_noise, amp=cfg.train.amp,
+        probe_every=cfg.objective.probe_every)
     return agent.to(device)
