@@ -62,7 +62,9 @@ def learning_curves(records: Sequence[RunRecord], *, band: str = "std"):
     ncols = len(tasks) if len(tasks) <= 3 else min(4, math.ceil(math.sqrt(len(tasks))))
     nrows = math.ceil(len(tasks) / ncols)
     width = max(6.4, 4.2 * ncols)
-    per_row = max(1, min(len(columns) + 1, int(width / 2.7)))
+    # a legend entry is its marker plus ~0.075 in per character at 10 pt: long labels, fewer per row
+    longest = max([len(c.label) for c in columns] + [len("random (prefill)")])
+    per_row = max(1, min(len(columns) + 1, int(width / (0.8 + 0.075 * longest))))
     legend_inches = 0.3 * math.ceil((len(columns) + 1) / per_row) + 0.2
     fig = Figure(figsize=(width, 3.1 * nrows + 0.5 + legend_inches), layout="constrained")
     FigureCanvasAgg(fig)
