@@ -241,7 +241,8 @@ class Trainer:
             for key, value in metrics.items():
                 self.pending.setdefault(key, []).append(value)
         seconds = (time.perf_counter() - started) / t.train_steps
-        self.pending.setdefault("perf/update_s", []).append(torch.tensor(seconds))
+        seconds_t = torch.tensor(seconds, device=self.device)  # stacked with the device's metrics
+        self.pending.setdefault("perf/update_s", []).append(seconds_t)
 
     def _flush_pending(self) -> dict[str, float]:
         """Means of the update metrics since the last row: one device sync per row."""
