@@ -154,21 +154,25 @@ def caption(table: Table) -> str:
 def to_markdown(table: Table, decimals: int = 0) -> str:
     header = ["Task", "Steps", *(c.label for c in table.columns)]
     lines = [caption(table), "", _md_row(header), "|:--|--:|" + "--:|" * len(table.columns)]
+    def fmt(cell, best: bool) -> str:
+        mean = f"{cell.mean:.{decimals}f}"
+        return f"{f'**{mean}**' if best else mean} ± {cell.std:.{decimals}f} ({cell.count_text})"
+
     for task in table.tasks:
-        best = table.best(task)
-        cells = []
-        for column in table.columns:
-            cell = table.cell(task, column)
-            if cell is None:
-                cells.append(MISSING)
-                continue
-            mean = f"{cell.mean:.{decimals}f}"
-            mean = f"**{mean}**" if column in best else mean
-            cells.append(f"{mean} ± {cell.std:.{decimals}f} ({cell.count_text})")
-        lines.append(_md_row([task, _steps_text(table, task), *cells]))
+        lines.append(_md_row([task, _steps_text(table, task), *_row_cells(table, task, MISSING, fmt)]))
     if table.notes:
         lines += ["", "Notes:", *(f"- {note}" for note in table.notes)]
     return "\n".join(lines) + "\n"
+
+
+def _row_cells(table: Table, task: str, missing: str, fmt) -> list[str]:
+    """One formatted cell per column of `task`: `fmt(cell, is_best)`, or `missing`."""
+    best = table.best(task)
+    cells = []
+    for column in table.columns:
+        cell = table.cell(task, column)
+        cells.append(missing if cell is None else fmt(cell, column in best))
+    return cells
 
 
 def _md_row(cells: Sequence[str]) -> str:
@@ -216,18 +220,14 @@ def to_latex(table: Table, decimals: int = 0) -> str:
              "\\begin{tabular}{lr" + "c" * len(table.columns) + "}", "  \\toprule",
              "  " + " & ".join(["Task", "Steps", *map(_latex_label, table.columns)]) + " \\\\",
              "  \\midrule"]
+    def fmt(cell, best: bool) -> str:
+        mean = f"{cell.mean:.{decimals}f}"
+        mean = f"\\textbf{{{mean}}}" if best else mean
+        count = cell.count_text.replace("×", "$\\times$")
+        return f"{mean} $\\pm$ {{\\scriptsize {cell.std:.{decimals}f}}} {{\\tiny ({count})}}"
+
     for task in table.tasks:
-        best = table.best(task)
-        cells = []
-        for column in table.columns:
-            cell = table.cell(task, column)
-            if cell is None:
-                cells.append("---")
-                continue
-            mean = f"{cell.mean:.{decimals}f}"
-            mean = f"\\textbf{{{mean}}}" if column in best else mean
-            count = cell.count_text.replace("×", "$\\times$")
-            cells.append(f"{mean} $\\pm$ {{\\scriptsize {cell.std:.{decimals}f}}} {{\\tiny ({count})}}")
+        cells = _row_cells(table, task, "---", fmt)
         steps = _steps_text(table, task).replace("–", "--").replace(MISSING, "---")
         lines.append("  " + " & ".join([latex_escape(task), steps, *cells]) + " \\\\")
     lines += ["  \\bottomrule", "\\end{tabular}"]
