@@ -21,10 +21,11 @@ METHODS = ("dreamer", "dreamer-nce", "dreaming")
 
 
 def run_update(method: str, *, batch: int, length: int, repeats: int, device: str, threads: int,
-               probe: bool = False, flops: bool = True) -> dict:
+               probe: bool = False, amp: bool = False, flops: bool = True) -> dict:
     cmd = [sys.executable, "-m", "benchmarks.update_speed", "--method", method, "--batch", str(batch),
            "--length", str(length), "--repeats", str(repeats), "--device", device,
            "--threads", str(threads)] + (["--probe"] if probe else []) + (["--flops"] if flops else [])
+    cmd += ["--amp"] if amp else []
     out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
@@ -35,6 +36,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--quick", action="store_true", help="3 repeats, batch 16 only, 100 env steps")
+    parser.add_argument("--amp", action="store_true",
+                        help="also time every method with bf16 autocast (CUDA, or a CPU with AMX)")
     parser.add_argument("--skip", nargs="*", default=[], choices=["update", "collection", "replay"])
     parser.add_argument("--out", type=Path, default=Path("benchmarks.json"))
     args = parser.parse_args()
@@ -51,18 +54,19 @@ def main() -> None:
         table = Table(title=f"update (median of {repeats}, {args.threads} threads, {args.device})")
         for col in ("method", "batch", "update s", "world model s", "behaviour s", "GFLOP", "GFLOP/s", "peak RSS GB"):
             table.add_column(col, justify="right")
+        variants = [(m, p, False) for m in METHODS for p in ((False, True) if m != "dreamer" else (False,))]
+        variants += [(m, False, True) for m in METHODS] if args.amp else []
         for batch, length in shapes:
-            for method in METHODS:
-                for probe in ((False, True) if method != "dreamer" else (False,)):
-                    r = run_update(method, batch=batch, length=length, repeats=repeats,
-                                   device=args.device, threads=args.threads, probe=probe)
-                    results["update"].append(r)
-                    label = method + (" +probe" if probe else "")
-                    table.add_row(label, f"{batch}×{length}", f"{r['update_s']:.2f}",
-                                  f"{r['world_model_s']:.2f}", f"{r['behavior_s']:.2f}",
-                                  f"{r.get('gflop', 0):.0f}", f"{r.get('gflop_per_s', 0):.0f}",
-                                  f"{r['peak_rss_gb']:.2f}")
-                    console.print(f"  measured {label} {batch}×{length}: {r['update_s']:.2f} s", highlight=False)
+            for method, probe, amp in variants:
+                r = run_update(method, batch=batch, length=length, repeats=repeats,
+                               device=args.device, threads=args.threads, probe=probe, amp=amp)
+                results["update"].append(r)
+                label = method + (" +probe" if probe else "") + (" bf16" if amp else "")
+                table.add_row(label, f"{batch}×{length}", f"{r['update_s']:.2f}",
+                              f"{r['world_model_s']:.2f}", f"{r['behavior_s']:.2f}",
+                              f"{r.get('gflop', 0):.0f}", f"{r.get('gflop_per_s', 0):.0f}",
+                              f"{r['peak_rss_gb']:.2f}")
+                console.print(f"  measured {label} {batch}×{length}: {r['update_s']:.2f} s", highlight=False)
         console.print(table)
         args.out.write_text(json.dumps(results, indent=2))  # kept if a later section fails
     if "collection" not in args.skip:

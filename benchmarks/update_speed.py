@@ -33,12 +33,12 @@ def _sync(device: str) -> None:
 def time_update(
     method: str, *, preset: str = "paper", batch: int = 50, length: int = 50, repeats: int = 10,
     warmup: int = 2, device: str = "cpu", probe: bool = False, action_dim: int = 6,
-    overrides: dict | None = None,
+    amp: bool = False, overrides: dict | None = None,
 ) -> dict:
     """Median seconds of `agent.update`, and of its world-model and behaviour parts."""
     cfg = build_config(preset, {"objective.method": method, "train.batch_size": batch,
                                 "train.seq_len": length, "objective.probe_decoder": probe,
-                                **(overrides or {})})
+                                "train.amp": amp, **(overrides or {})})
     torch.manual_seed(0)
     agent = build_agent(cfg, action_dim=action_dim, device=device)
     data = synthetic_batch(batch, length, cfg.render_size, action_dim, device)
@@ -64,7 +64,7 @@ def time_update(
     total, model = statistics.median(totals), statistics.median(model_parts)
     return {
         "method": method, "preset": preset, "batch": batch, "length": length, "device": device,
-        "probe": probe, "repeats": repeats, "update_s": total, "world_model_s": model,
+        "probe": probe, "amp": amp, "repeats": repeats, "update_s": total, "world_model_s": model,
         "behavior_s": total - model, "peak_rss_gb": peak_rss_gb(),
         "threads": torch.get_num_threads(),
     }
@@ -102,11 +102,13 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--probe", action="store_true")
+    parser.add_argument("--amp", action="store_true", help="bf16 autocast (train.amp)")
     parser.add_argument("--flops", action="store_true", help="also count FLOPs (one extra update)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     result = time_update(args.method, preset=args.preset, batch=args.batch, length=args.length,
-                         repeats=args.repeats, device=args.device, probe=args.probe)
+                         repeats=args.repeats, device=args.device, probe=args.probe,
+                         amp=args.amp)
     if args.flops:
         flops = update_flops(args.method, preset=args.preset, batch=args.batch,
                              length=args.length, probe=args.probe)

@@ -138,6 +138,12 @@ class TrainConfig:
     """Env steps between training phases."""
     train_steps: int = 100
     """Gradient updates per training phase."""
+    pretrain: int = 0
+    """Extra updates in the first training phase, on the prefill data alone (the official
+    Dreamer v1 code's `pretrain`): the world model sees the data before the actor acts on it."""
+    actor_warmup: int = 0
+    """Updates at the start of a run that train the world model and the value but not the
+    actor: it then acts on a model that has learned something, not on its first guesses."""
     batch_size: int = 50
     """Sequences per batch (B)."""
     seq_len: int = 50
@@ -155,7 +161,7 @@ class TrainConfig:
     keep_checkpoints: int = 3
     """Step checkpoints kept on disk besides latest.pt (0 keeps all)."""
     amp: bool = False
-    """bf16 autocast for the update (CUDA only)."""
+    """bf16 autocast for the update (CUDA, or CPUs with bf16 matrix units such as AMX)."""
     threads: int = 0
     """torch intra-op threads (0: torch's default)."""
 
@@ -200,15 +206,27 @@ PRESETS: dict[str, dict[str, Any]] = {
         "model.value_layers": 2,
         "model.actor_layers": 3,
         "objective.probe_decoder": False,
-        "train.steps": 60_000,
-        "train.prefill": 2000,
+        # Action repeat 8 (PlaNet's for cartpole), not the paper's 2: one imagined step spans
+        # 8 env steps, so H = 15 sees 1.2 s of physics instead of 0.3 s, and an hour's budget
+        # goes to updates rather than rendering. Scores compare with random at the same repeat.
+        "env.action_repeat": 8,
+        "train.steps": 40_000,
+        "train.pretrain": 100,
+        # The actor waits for 1000 updates (to ~14K env steps). Trained from the first update,
+        # it chased the young model's errors to a constant saturated push within 100 updates,
+        # at every repeat and discount tried, and tanh saturation made that permanent.
+        "train.actor_warmup": 1000,
         "train.train_every": 500,
-        "train.train_steps": 20,
+        "train.train_steps": 50,
         "train.batch_size": 16,
         "train.seq_len": 32,
         "train.eval_every": 5000,
+        "train.eval_episodes": 3,
         "train.checkpoint_every": 5000,
-        "behavior.horizon": 10,
+        # A young world model's value head extrapolates: with γ = 0.99 it bootstrapped itself to
+        # 2.5× the largest true return and the actor chased its input gradient to a constant,
+        # saturated action (docs/results.md). γ = 0.95 caps that amplification at 20×, not 100×.
+        "behavior.discount": 0.95,
     },
     "smoke": {
         # The whole loop in seconds, for tests. No shadows: rendering was most of a smoke run.

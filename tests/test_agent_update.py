@@ -227,3 +227,32 @@ def test_probe_trains_on_every_nth_update_only():
         assert changed == ("loss/probe" in metrics)
         trained.append(changed)
     assert trained == [True, False, False, True, False, False]
+
+
+@pytest.mark.parametrize("method", ["dreaming", "dreamer", "dreamer-nce"])
+def test_bf16_autocast_update_on_cpu_stays_close_to_float32(method):
+    """`train.amp` on CPU: the same first-update losses within bf16 precision, every part stepped."""
+    cfg, agent = make({"objective.method": method})
+    _, amp_agent = make({"objective.method": method, "train.amp": True})
+    batch = smoke_batch(cfg)
+    before = snapshot(amp_agent.world_model, amp_agent.behavior)
+    torch.manual_seed(1)
+    full = agent.update(batch)
+    torch.manual_seed(1)
+    half = amp_agent.update(batch)
+    assert not same(before, amp_agent.world_model) and not same(before, amp_agent.behavior.actor)
+    for key in ("loss/reward", "loss/model", "loss/actor"):
+        assert half[key].dtype == torch.float32 and torch.isfinite(half[key])
+        assert half[key].item() == pytest.approx(full[key].item(), rel=0.05, abs=0.05), key
+
+
+def test_actor_warmup_update_leaves_the_actor_and_trains_the_rest():
+    cfg, agent = make()
+    actor, value = snapshot(agent.behavior.actor), snapshot(agent.behavior.value)
+    model = snapshot(agent.world_model)
+    metrics = agent.update(smoke_batch(cfg), train_actor=False)
+    assert same(actor, agent.behavior.actor)
+    assert not same(value, agent.behavior.value) and not same(model, agent.world_model)
+    assert "grad/actor" not in metrics and torch.isfinite(metrics["loss/value"])
+    agent.update(smoke_batch(cfg, seed=1))
+    assert not same(actor, agent.behavior.actor)

@@ -92,3 +92,11 @@ def test_save_load_act_round_trip_gives_identical_actions(method, tmp_path):
         return np.stack(out)
 
     np.testing.assert_array_equal(actions(original), actions(restored.agent))
+
+
+def test_pretrain_adds_updates_to_the_first_training_phase_only(tmp_path):
+    # smoke: prefill 200, train every 100 env steps for 2 updates; phases at 200, 300 and 400
+    cfg = build_config("smoke", {"train.pretrain": 5})
+    Trainer(cfg, RunDir(tmp_path)).run_training()
+    final = load_checkpoint(tmp_path / "checkpoints" / "latest.pt")
+    assert final["counters"]["updates"] == 5 + 3 * 2

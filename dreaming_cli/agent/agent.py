@@ -87,8 +87,11 @@ class Agent(nn.Module):
 
     # ---- learning -----------------------------------------------------------------------
     def _autocast(self):
-        if self.amp and self.device.type == "cuda":
-            return torch.autocast("cuda", dtype=torch.bfloat16)
+        """bf16 autocast of the update's matmuls and convolutions when `amp` is on; losses,
+        distributions and the optimiser stay float32. On CPU it pays only where the cores have
+        bf16 matrix units (AMX, e.g. Sapphire Rapids): docs/performance.md."""
+        if self.amp:
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
     def _step(self, name: str, loss: torch.Tensor) -> torch.Tensor:
@@ -108,7 +111,9 @@ class Agent(nn.Module):
         if not bool(finite.all()):
             raise NonFiniteLossError([k for k, ok in zip(metrics, finite.tolist()) if not ok])
 
-    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+    def update(self, batch: Batch, *, train_actor: bool = True) -> dict[str, torch.Tensor]:
+        """One step of every part; with `train_actor=False` (the actor warm-up) the actor is
+        left as it is and imagination runs without a graph, but the value still learns."""
         with self._autocast():
             model_loss, metrics, post, filtered = self.objective.loss(self.world_model, batch)
         self._check_finite(metrics)
@@ -119,13 +124,15 @@ class Agent(nn.Module):
             metrics["loss/probe"] = probe_loss.detach()
             metrics["grad/probe"] = self._step("probe", probe_loss)
         start = post.detach().map(lambda x: x.reshape(-1, x.shape[-1]))
-        with frozen(self.world_model, self.behavior.value), self._autocast():
+        graph = torch.enable_grad() if train_actor else torch.no_grad()
+        with frozen(self.world_model, self.behavior.value), self._autocast(), graph:
             actor_loss, feat, returns, weight = self.behavior.actor_loss(
                 self.world_model.rssm, self.world_model.reward, start)
         with self._autocast():
             value_loss = self.behavior.value_loss(feat, returns, weight)
         self._check_finite({"loss/actor": actor_loss, "loss/value": value_loss})
-        metrics["grad/actor"] = self._step("actor", actor_loss)
+        if train_actor:
+            metrics["grad/actor"] = self._step("actor", actor_loss)
         metrics["grad/value"] = self._step("value", value_loss)
         self._updates += 1
         metrics.update({

@@ -227,11 +227,13 @@ class Trainer:
 
     def _train_phase(self) -> None:
         t = self.cfg.train
+        updates = t.train_steps + (t.pretrain if self.counters.updates == 0 else 0)
         started = time.perf_counter()
-        for _ in range(t.train_steps):
+        for _ in range(updates):
             data = self.replay.sample(t.batch_size, t.seq_len, self.rng)
             try:
-                metrics = self.agent.update(Batch.from_numpy(data, self.device))
+                metrics = self.agent.update(Batch.from_numpy(data, self.device),
+                                            train_actor=self.counters.updates >= t.actor_warmup)
             except NonFiniteLossError as exc:
                 raise TrainingDiverged(
                     f"Training diverged at env step {self.counters.step}: {exc}. The last good "
@@ -240,7 +242,7 @@ class Trainer:
             self.counters.updates += 1
             for key, value in metrics.items():
                 self.pending.setdefault(key, []).append(value)
-        seconds = (time.perf_counter() - started) / t.train_steps
+        seconds = (time.perf_counter() - started) / updates
         seconds_t = torch.tensor(seconds, device=self.device)  # stacked with the device's metrics
         self.pending.setdefault("perf/update_s", []).append(seconds_t)
 
