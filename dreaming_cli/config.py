@@ -164,6 +164,9 @@ class TrainConfig:
     """bf16 autocast for the update (CUDA, or CPUs with bf16 matrix units such as AMX)."""
     threads: int = 0
     """torch intra-op threads (0: torch's default)."""
+    compile: bool = False
+    """torch.compile the RSSM's prior and posterior steps, the sequential part of every update.
+    On this project's 2-core CPU it was slower (docs/performance.md); meant for CUDA."""
 
 
 @dataclass

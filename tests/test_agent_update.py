@@ -256,3 +256,21 @@ def test_actor_warmup_update_leaves_the_actor_and_trains_the_rest():
     assert "grad/actor" not in metrics and torch.isfinite(metrics["loss/value"])
     agent.update(smoke_batch(cfg, seed=1))
     assert not same(actor, agent.behavior.actor)
+
+
+def test_compiled_rssm_steps_give_the_eager_update(monkeypatch):
+    """`train.compile`: the same losses as eager from the same weights and noise."""
+    import torch._inductor.config as inductor_config
+
+    monkeypatch.setattr(inductor_config, "fallback_random", True)  # eager's random streams
+    cfg, eager = make()
+    _, compiled = make({"train.compile": True})
+    assert set(eager.state_dict()) == set(compiled.state_dict())
+    compiled.load_state_dict(eager.state_dict())
+    batch = smoke_batch(cfg)
+    torch.manual_seed(3)
+    want = eager.update(batch)
+    torch.manual_seed(3)
+    got = compiled.update(batch)
+    for key in ("loss/model", "loss/kl_0", "loss/reward", "loss/actor", "loss/value"):
+        assert got[key].item() == pytest.approx(want[key].item(), rel=1e-4, abs=1e-5), key

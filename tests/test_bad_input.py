@@ -118,6 +118,8 @@ CASES = [
     ("no GL backend", ["train", "cup-catch", "--preset", "smoke", "--logdir", "{tmp}/nogl_run"],
      r"No headless OpenGL for MuJoCo rendering: neither EGL nor OSMesa works\. Install `libegl1 libgl1`"),
     ("zero eval episodes", ["eval", "{ckpt}", "--episodes", "0"], r"--episodes must be positive, got 0$"),
+    ("zero random repeat", ["tasks", "random", "cartpole-balance", "--action-repeat", "0"],
+     r"--action-repeat must be positive, got 0$"),
     ("eval --json folder missing", ["eval", "{ckpt}", "--json", "/nonexistent/dir/x.json"],
      r"Folder of --json does not exist: /nonexistent/dir$"),
     ("missing checkpoint", ["eval", "{tmp}/nope.pt"], r"Checkpoint not found: .*/nope\.pt$"),

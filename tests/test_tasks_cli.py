@@ -107,22 +107,26 @@ def test_the_installed_console_script_reports_an_unknown_task_in_one_line():
     ]
 
 
-def test_random_baseline_is_reproducible_and_matches_a_hand_rollout():
+@pytest.mark.parametrize("repeat", [2, 8])
+def test_random_baseline_is_reproducible_and_matches_a_hand_rollout(repeat):
     """`tasks random` scores what a uniform policy scores through the real pipeline."""
     import numpy as np
 
     from dreaming_cli.envs.factory import make_env
 
-    first = _invoke("tasks", "random", "cartpole-balance", "--episodes", "1", "--seed", "3", "--json")
-    again = _invoke("tasks", "random", "cartpole-balance", "--episodes", "1", "--seed", "3", "--json")
+    args = ("tasks", "random", "cartpole-balance", "--episodes", "1", "--seed", "3",
+            "--action-repeat", str(repeat), "--json")
+    first, again = _invoke(*args), _invoke(*args)
     assert first.exit_code == 0, first.output
     result = json.loads(first.output)
-    assert result == json.loads(again.output)
-    env = make_env("cartpole-balance", seed=3, fast_render=True)
+    assert result == json.loads(again.output) and result["action_repeat"] == repeat
+    env = make_env("cartpole-balance", seed=3, fast_render=True, action_repeat=repeat)
     rng = np.random.default_rng(3)
-    time_step, total = env.reset(), 0.0
+    time_step, total, agent_steps = env.reset(), 0.0, 0
     while not time_step.last():
         time_step = env.step(rng.uniform(-1, 1, env.action_spec().shape).astype(np.float32))
         total += time_step.reward
+        agent_steps += 1
+    assert agent_steps == 1000 // repeat
     assert result["returns"] == [pytest.approx(total)]
     assert 0 < result["mean"] < 1000

@@ -18,7 +18,7 @@ from dreaming_cli.agent.objectives import (
     DreamingObjective, Objective, ReconstructionObjective, StateNCEObjective,
 )
 from dreaming_cli.agent.objectives.reconstruction import image_nll
-from dreaming_cli.agent.rssm import State
+from dreaming_cli.agent.rssm import State, compile_steps
 from dreaming_cli.agent.world_model import Batch, WorldModel
 from dreaming_cli.config import Config
 
@@ -178,6 +178,8 @@ def build_agent(cfg: Config, *, action_dim: int, device: torch.device | str) -> 
         action_dim=action_dim, cnn_depth=m.cnn_depth, stoch=m.stoch, deter=m.deter,
         hidden=m.hidden, min_std=m.min_std, reward_units=m.reward_units,
         reward_layers=m.reward_layers)
+    if cfg.train.compile:
+        compile_steps(world_model.rssm)
     objective = build_objective(cfg, world_model=world_model, action_dim=action_dim)
     behavior = Behavior(
         feat_dim=world_model.feat_dim, action_dim=action_dim, actor_units=m.actor_units,

@@ -106,3 +106,13 @@ class RSSM(nn.Module):
             state = self.img_step(state, actions[:, t])
             states.append(state)
         return State.stack(states)
+
+
+def compile_steps(rssm: RSSM) -> None:
+    """Replaces the RSSM's two step functions by their torch.compile'd versions, in place.
+
+    Only the bound methods change, so parameters, state dicts and checkpoints stay as they are.
+    The filter, imagination and overshooting all go through these two functions.
+    """
+    rssm.img_step = torch.compile(rssm.img_step)  # type: ignore[method-assign]
+    rssm.obs_step = torch.compile(rssm.obs_step)  # type: ignore[method-assign]

@@ -88,9 +88,11 @@ def _table(infos: list[registry.TaskInfo], show_all: bool) -> Table:
 @click.argument("name")
 @click.option("--episodes", type=int, default=10, show_default=True, help="Episodes to average.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the env and the actions.")
+@click.option("--action-repeat", type=int, default=2, show_default=True,
+              help="Env steps per random action: the repeat of the runs it is compared with.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON object (for scripts).")
-def random_score(name: str, episodes: int, seed: int, as_json: bool) -> None:
-    """Score a uniform random policy on NAME through the training pipeline (action repeat 2).
+def random_score(name: str, episodes: int, seed: int, action_repeat: int, as_json: bool) -> None:
+    """Score a uniform random policy on NAME through the training pipeline.
 
     The baseline that learning curves are read against. Rendering is done without shadows
     (faster); that changes the pixels, never the rewards.
@@ -104,9 +106,11 @@ def random_score(name: str, episodes: int, seed: int, as_json: bool) -> None:
 
     if episodes <= 0:
         raise UserError(f"--episodes must be positive, got {episodes}")
+    if action_repeat <= 0:
+        raise UserError(f"--action-repeat must be positive, got {action_repeat}")
     info = registry.resolve(name)
     gl.select_gl_backend()
-    env = make_env(info.name, seed=seed, fast_render=True)
+    env = make_env(info.name, seed=seed, fast_render=True, action_repeat=action_repeat)
     rng = np.random.default_rng(seed)
     shape = env.action_spec().shape
     returns = [
@@ -114,9 +118,10 @@ def random_score(name: str, episodes: int, seed: int, as_json: bool) -> None:
         for _ in range(episodes)
     ]
     result = {"task": info.name, "policy": "uniform random", "episodes": episodes, "seed": seed,
+              "action_repeat": action_repeat,
               "returns": returns, "mean": float(np.mean(returns)), "std": float(np.std(returns))}
     if as_json:
         click.echo(json.dumps(result, indent=2))
     else:
         click.echo(f"{info.name}: uniform random policy {result['mean']:.1f} ± {result['std']:.1f} "
-                   f"over {episodes} episodes (seed {seed})")
+                   f"over {episodes} episodes (seed {seed}, action repeat {action_repeat})")
