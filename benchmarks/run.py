@@ -24,8 +24,8 @@ def run_update(method: str, *, batch: int, length: int, repeats: int, device: st
                probe: bool = False, amp: bool = False, flops: bool = True) -> dict:
     cmd = [sys.executable, "-m", "benchmarks.update_speed", "--method", method, "--batch", str(batch),
            "--length", str(length), "--repeats", str(repeats), "--device", device,
-           "--threads", str(threads)] + (["--probe"] if probe else []) + (["--flops"] if flops else [])
-    cmd += ["--amp"] if amp else []
+           "--threads", str(threads)]
+    cmd += [flag for flag, on in (("--probe", probe), ("--amp", amp), ("--flops", flops)) if on]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 

@@ -235,12 +235,12 @@ def test_bf16_autocast_update_on_cpu_stays_close_to_float32(method):
     cfg, agent = make({"objective.method": method})
     _, amp_agent = make({"objective.method": method, "train.amp": True})
     batch = smoke_batch(cfg)
-    before = snapshot(amp_agent.world_model, amp_agent.behavior)
+    model, actor = snapshot(amp_agent.world_model), snapshot(amp_agent.behavior.actor)
     torch.manual_seed(1)
     full = agent.update(batch)
     torch.manual_seed(1)
     half = amp_agent.update(batch)
-    assert not same(before, amp_agent.world_model) and not same(before, amp_agent.behavior.actor)
+    assert not same(model, amp_agent.world_model) and not same(actor, amp_agent.behavior.actor)
     for key in ("loss/reward", "loss/model", "loss/actor"):
         assert half[key].dtype == torch.float32 and torch.isfinite(half[key])
         assert half[key].item() == pytest.approx(full[key].item(), rel=0.05, abs=0.05), key
