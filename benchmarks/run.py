@@ -21,11 +21,13 @@ METHODS = ("dreamer", "dreamer-nce", "dreaming")
 
 
 def run_update(method: str, *, batch: int, length: int, repeats: int, device: str, threads: int,
-               probe: bool = False, amp: bool = False, flops: bool = True) -> dict:
+               probe: bool = False, amp: bool = False, retain: bool = True,
+               flops: bool = True) -> dict:
     cmd = [sys.executable, "-m", "benchmarks.update_speed", "--method", method, "--batch", str(batch),
            "--length", str(length), "--repeats", str(repeats), "--device", device,
            "--threads", str(threads)]
-    cmd += [flag for flag, on in (("--probe", probe), ("--amp", amp), ("--flops", flops)) if on]
+    cmd += [flag for flag, on in (("--probe", probe), ("--amp", amp), ("--no-retain", not retain),
+                                         ("--flops", flops)) if on]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
@@ -52,20 +54,26 @@ def main() -> None:
     if "update" not in args.skip:
         shapes = [(16, 50)] if args.quick else [(50, 50), (16, 50)]
         table = Table(title=f"update (median of {repeats}, {args.threads} threads, {args.device})")
-        for col in ("method", "batch", "update s", "world model s", "behaviour s", "GFLOP", "GFLOP/s", "peak RSS GB"):
+        for col in ("method", "batch", "update s", "world model s", "behaviour s", "GFLOP", "GFLOP/s",
+                    "peak RSS GB", "faults/update"):
             table.add_column(col, justify="right")
-        variants = [(m, p, False) for m in METHODS for p in ((False, True) if m != "dreamer" else (False,))]
-        variants += [(m, False, True) for m in METHODS] if args.amp else []
+        variants = [dict(method=m, probe=p) for m in METHODS
+                    for p in ((False, True) if m != "dreamer" else (False,))]
+        variants += [dict(method=m, amp=True) for m in METHODS] if args.amp else []
+        if args.device == "cpu":  # glibc's default allocator, for comparison
+            variants += [dict(method=m, retain=False) for m in METHODS]
         for batch, length in shapes:
-            for method, probe, amp in variants:
-                r = run_update(method, batch=batch, length=length, repeats=repeats,
-                               device=args.device, threads=args.threads, probe=probe, amp=amp)
+            for variant in variants:
+                r = run_update(**variant, batch=batch, length=length, repeats=repeats,
+                               device=args.device, threads=args.threads)
                 results["update"].append(r)
-                label = method + (" +probe" if probe else "") + (" bf16" if amp else "")
+                label = variant["method"] + "".join(
+                    tag for tag, on in ((" +probe", r["probe"]), (" bf16", r["amp"]),
+                                        (" default malloc", not r["retain_freed_memory"])) if on)
                 table.add_row(label, f"{batch}×{length}", f"{r['update_s']:.2f}",
                               f"{r['world_model_s']:.2f}", f"{r['behavior_s']:.2f}",
                               f"{r.get('gflop', 0):.0f}", f"{r.get('gflop_per_s', 0):.0f}",
-                              f"{r['peak_rss_gb']:.2f}")
+                              f"{r['peak_rss_gb']:.2f}", f"{r['page_faults_per_update']:.0f}")
                 console.print(f"  measured {label} {batch}×{length}: {r['update_s']:.2f} s", highlight=False)
         console.print(table)
         args.out.write_text(json.dumps(results, indent=2))  # kept if a later section fails

@@ -14,6 +14,7 @@ import torch
 from dreaming_cli.agent.agent import build_agent
 from dreaming_cli.agent.world_model import Batch
 from dreaming_cli.config import build_config
+from dreaming_cli.training.heap import retain_freed_memory
 
 
 def synthetic_batch(batch: int, length: int, size: int, action_dim: int, device: str) -> Batch:
@@ -33,16 +34,22 @@ def _sync(device: str) -> None:
 def time_update(
     method: str, *, preset: str = "paper", batch: int = 50, length: int = 50, repeats: int = 10,
     warmup: int = 2, device: str = "cpu", probe: bool = False, action_dim: int = 6,
-    amp: bool = False, overrides: dict | None = None,
+    amp: bool = False, retain: bool = True, overrides: dict | None = None,
 ) -> dict:
-    """Median seconds of `agent.update`, and of its world-model and behaviour parts."""
+    """Median seconds of `agent.update`, and of its world-model and behaviour parts.
+
+    `retain` is `train.retain_freed_memory`, on by default in training on the CPU; it changes
+    the whole process's allocator, so compare it on and off in separate processes.
+    """
+    if retain and device == "cpu":
+        retain_freed_memory()
     cfg = build_config(preset, {"objective.method": method, "train.batch_size": batch,
                                 "train.seq_len": length, "objective.probe_decoder": probe,
                                 "train.amp": amp, **(overrides or {})})
     torch.manual_seed(0)
     agent = build_agent(cfg, action_dim=action_dim, device=device)
     data = synthetic_batch(batch, length, cfg.render_size, action_dim, device)
-    totals, model_parts = [], []
+    totals, model_parts, faults = [], [], []
     original_step = agent._step
 
     def timed_step(name, loss):  # the world-model part ends with its optimiser step
@@ -55,19 +62,27 @@ def time_update(
     agent._step = timed_step
     for i in range(warmup + repeats):
         _sync(device)
+        faults_before = minor_faults()
         start = time.perf_counter()
         agent.update(data)
         _sync(device)
         if i >= warmup:
             totals.append(time.perf_counter() - start)
+            faults.append(minor_faults() - faults_before)
     model_parts = model_parts[warmup:]
     total, model = statistics.median(totals), statistics.median(model_parts)
     return {
         "method": method, "preset": preset, "batch": batch, "length": length, "device": device,
-        "probe": probe, "amp": amp, "repeats": repeats, "update_s": total, "world_model_s": model,
+        "probe": probe, "amp": amp, "retain_freed_memory": retain, "repeats": repeats, "update_s": total, "world_model_s": model,
         "behavior_s": total - model, "peak_rss_gb": peak_rss_gb(),
+        "page_faults_per_update": statistics.median(faults),
         "threads": torch.get_num_threads(),
     }
+
+
+def minor_faults() -> int:
+    """Page faults of this process so far that needed no disk: fresh pages being mapped in."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 
 
 def peak_rss_gb() -> float:
@@ -103,12 +118,14 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--probe", action="store_true")
     parser.add_argument("--amp", action="store_true", help="bf16 autocast (train.amp)")
+    parser.add_argument("--no-retain", action="store_true",
+                        help="glibc's default allocator (train.retain_freed_memory=false)")
     parser.add_argument("--flops", action="store_true", help="also count FLOPs (one extra update)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     result = time_update(args.method, preset=args.preset, batch=args.batch, length=args.length,
                          repeats=args.repeats, device=args.device, probe=args.probe,
-                         amp=args.amp)
+                         amp=args.amp, retain=not args.no_retain)
     if args.flops:
         flops = update_flops(args.method, preset=args.preset, batch=args.batch,
                              length=args.length, probe=args.probe)

@@ -164,6 +164,10 @@ class TrainConfig:
     """bf16 autocast for the update (CUDA, or CPUs with bf16 matrix units such as AMX)."""
     threads: int = 0
     """torch intra-op threads (0: torch's default)."""
+    retain_freed_memory: bool = True
+    """On the CPU (glibc): keep freed memory in the process instead of returning it to the
+    kernel, so an update reuses its large buffers instead of page-faulting them in again: 1.5x
+    faster updates at the paper config, peak RSS +30-50% (docs/performance.md)."""
     compile: bool = False
     """torch.compile the RSSM's prior and posterior steps, the sequential part of every update.
     On this project's 2-core CPU it was slower (docs/performance.md); meant for CUDA."""

@@ -24,6 +24,7 @@ from dreaming_cli.errors import UserError
 from dreaming_cli.replay import Replay
 from dreaming_cli.training.checkpoint import CheckpointDir, load_checkpoint, restore_rng_states, rng_states
 from dreaming_cli.training.episode import agent_policy, run_episode
+from dreaming_cli.training.heap import retain_freed_memory
 from dreaming_cli.training.metrics import MetricsLogger
 from dreaming_cli.training.progress import Progress
 from dreaming_cli.training.restore import checkpoint_matches
@@ -91,6 +92,8 @@ class Trainer:
         self.device = resolve_device(cfg.device)
         if cfg.train.threads:
             torch.set_num_threads(cfg.train.threads)
+        if cfg.train.retain_freed_memory and self.device.type == "cpu":
+            retain_freed_memory()
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
         self.counters = Counters.start(cfg)

@@ -1,0 +1,66 @@
+"""`train.retain_freed_memory`: freed large blocks are reused instead of faulted in again.
+
+Each case runs in its own interpreter, since the setting is process-wide.
+"""
+from __future__ import annotations
+
+import json
+import platform
+import subprocess
+import sys
+
+import pytest
+
+PROBE = """
+import json, resource, sys
+import torch
+from dreaming_cli.training.heap import retain_freed_memory
+applied = retain_freed_memory() if sys.argv[1] == "on" else False
+faults = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+torch.manual_seed(0)
+conv = torch.nn.Conv2d(3, 32, 4, stride=2)
+images = torch.rand(600, 3, 64, 64)
+def step():  # an encoder layer's forward and backward: activations of 74 MB, above glibc's
+    conv(images).relu().sum().backward()  # largest mmap threshold
+for _ in range(5):  # warm-up: the heap grows to the pattern's peak
+    step()
+before = faults()
+for _ in range(3):
+    step()
+print(json.dumps({"applied": applied, "faults": faults() - before}))
+"""
+
+glibc_only = pytest.mark.skipif(
+    platform.system() != "Linux" or platform.libc_ver()[0] != "glibc", reason="glibc's mallopt"
+)
+
+
+def faults_of_three_reallocations(setting: str) -> dict:
+    out = subprocess.run([sys.executable, "-c", PROBE, setting], check=True, capture_output=True,
+                         text=True, timeout=120).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+@glibc_only
+def test_freed_blocks_are_reused_without_page_faults():
+    off, on = faults_of_three_reallocations("off"), faults_of_three_reallocations("on")
+    assert on["applied"] and not off["applied"]
+    activation_pages = 3 * 600 * 32 * 31 * 31 * 4 // 4096
+    assert off["faults"] > activation_pages  # glibc's default: mapped afresh every time
+    # Retained: the same pages again. (The heap still grows by a block now and then while its
+    # free blocks settle: glibc's aligned allocations need a little more than the block freed.)
+    assert on["faults"] < activation_pages // 2
+
+
+def test_trainer_applies_it_on_the_cpu_only_when_configured(monkeypatch, tmp_path):
+    from dreaming_cli.config import build_config
+    from dreaming_cli.training import trainer as trainer_module
+    from dreaming_cli.training.run_dir import RunDir
+
+    calls = []
+    monkeypatch.setattr(trainer_module, "retain_freed_memory", lambda: calls.append(1) or True)
+    for flag, expected in ((True, 1), (False, 0)):
+        calls.clear()
+        cfg = build_config("smoke", {"device": "cpu", "train.retain_freed_memory": flag})
+        trainer_module.Trainer(cfg, RunDir(tmp_path / f"run-{flag}"))
+        assert len(calls) == expected
