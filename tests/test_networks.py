@@ -1,7 +1,7 @@
 """The networks' fast paths compute exactly what the plain layers they replace compute."""
 import torch
 
-from dreaming_cli.agent.networks import Decoder, Encoder
+from dreaming_cli.agent.networks import Decoder, Encoder, output_transposed_conv
 
 
 def reference_decoder(decoder: Decoder, feat: torch.Tensor) -> torch.Tensor:
@@ -42,3 +42,21 @@ def test_encoder_output_size_matches_out_dim():
     encoder = Encoder(depth=4)
     out = encoder(torch.rand(2, 3, 3, 64, 64) - 0.5)
     assert out.shape == (2, 3, encoder.out_dim) == (2, 3, 4 * 8 * 2 * 2)
+
+
+def test_subpixel_output_layer_matches_the_transposed_convolution_under_bf16_autocast():
+    torch.manual_seed(0)
+    conv = torch.nn.ConvTranspose2d(8, 3, 6, stride=2)
+    x = torch.randn(4, 8, 30, 30).contiguous(memory_format=torch.channels_last)
+    grads = []
+    for fn in (output_transposed_conv, lambda c, v: c(v)):
+        conv.zero_grad()
+        xi = x.clone().requires_grad_()
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            out = fn(conv, xi)
+        out.float().square().sum().backward()
+        grads.append((out.float(), xi.grad, conv.weight.grad.clone(), conv.bias.grad.clone()))
+    assert grads[0][0].shape == (4, 3, 64, 64)
+    assert grads[0][1].dtype == x.dtype and grads[0][2].dtype == torch.float32
+    for ours, ref in zip(*grads):  # both in bf16: equal to bf16 rounding
+        torch.testing.assert_close(ours, ref, rtol=2e-2, atol=2e-2)

@@ -5,6 +5,7 @@ import math
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 from torch.distributions import Independent, Normal, TanhTransform, TransformedDistribution
 
 
@@ -71,7 +72,8 @@ class Decoder(nn.Module):
         batch = feat.shape[:-1]
         x = self.fc(feat.reshape(-1, feat.shape[-1]))
         x = self.net[1](first_transposed_conv(self.net[0], x))
-        x = self.net[2:](x.contiguous(memory_format=torch.channels_last))
+        x = self.net[2:-1](x.contiguous(memory_format=torch.channels_last))
+        x = output_transposed_conv(self.net[-1], x)
         return x.reshape(*batch, *x.shape[1:])
 
 
@@ -84,6 +86,58 @@ def first_transposed_conv(conv: nn.ConvTranspose2d, x: torch.Tensor) -> torch.Te
     c_in, c_out, kh, kw = conv.weight.shape
     out = x @ conv.weight.reshape(c_in, c_out * kh * kw)
     return out.reshape(-1, c_out, kh, kw) + conv.bias[:, None, None]
+
+
+def output_transposed_conv(conv: nn.ConvTranspose2d, x: torch.Tensor) -> torch.Tensor:
+    """The decoder's 3-channel output layer, its forward pass computed as a sub-pixel convolution.
+
+    oneDNN's transposed convolution is slow with 3 output channels (43 GFLOP/s at the paper
+    config, 2.4x slower than the same layer as below); its backward pass is fast, so only the
+    forward is rewritten. Measured on the CPU only, so CUDA keeps the plain layer.
+    """
+    if x.device.type != "cpu" or conv.stride != (2, 2) or conv.kernel_size[0] % 2:
+        return conv(x)
+    return _SubPixelTransposedConv.apply(x, conv.weight, conv.bias)
+
+
+def subpixel_weight(weight: torch.Tensor) -> torch.Tensor:
+    """(C_in, C_out, 2m, 2m) weight of a stride-2 transposed conv -> (4·C_out, C_in, m, m).
+
+    Output pixel (2p + a, 2q + b) only sees kernel taps (a + 2i, b + 2j), so each of the four
+    phases (a, b) is an ordinary m×m convolution with the flipped taps; output channel
+    4·c + 2a + b is phase (a, b) of channel c, the order `pixel_shuffle` expects.
+    """
+    c_in, c_out, k, _ = weight.shape
+    m = k // 2
+    taps = weight.reshape(c_in, c_out, m, 2, m, 2).flip(2, 4)  # (ci, co, i, a, j, b)
+    return taps.permute(1, 3, 5, 0, 2, 4).reshape(4 * c_out, c_in, m, m)
+
+
+class _SubPixelTransposedConv(torch.autograd.Function):
+    """Stride-2 transposed conv: sub-pixel forward, the transposed conv's own backward."""
+
+    @staticmethod
+    def forward(ctx, x, weight, bias):  # type: ignore[override]
+        m = weight.shape[-1] // 2
+        phases = F.conv2d(x, subpixel_weight(weight), bias.repeat_interleave(4), padding=m - 1)
+        ctx.save_for_backward(x, weight)
+        ctx.bias_dtype = bias.dtype
+        return F.pixel_shuffle(phases, 2).contiguous(memory_format=torch.channels_last)
+
+    @staticmethod
+    def backward(ctx, grad):  # type: ignore[override]
+        x, weight = ctx.saved_tensors
+        dtype = grad.dtype  # under autocast the saved inputs may be float32 while grad is bf16
+        grad_x, grad_w, grad_b = torch.ops.aten.convolution_backward(
+            grad.contiguous(memory_format=torch.channels_last), x.to(dtype), weight.to(dtype),
+            [weight.shape[1]], [2, 2], [0, 0], [1, 1], True, [0, 0], 1,
+            [ctx.needs_input_grad[0], ctx.needs_input_grad[1], ctx.needs_input_grad[2]],
+        )
+        return (
+            None if grad_x is None else grad_x.to(x.dtype),
+            None if grad_w is None else grad_w.to(weight.dtype),
+            None if grad_b is None else grad_b.to(ctx.bias_dtype),
+        )
 
 
 def mlp(in_dim: int, out_dim: int, *, units: int, layers: int) -> nn.Sequential:
