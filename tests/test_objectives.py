@@ -407,3 +407,28 @@ def test_dreaming_nce_reproduced_by_hand_from_two_independent_views():
         expected = torch.stack(per_k[k]).mean()
         assert metrics[f"loss/nce_{k}"].item() == pytest.approx(expected.item(), rel=1e-4, abs=1e-5)
     assert abs(metrics["loss/nce_0"].item() - math.log(B * (K + 1))) > 1e-2  # a non-trivial critic
+
+
+def test_without_augmentation_the_filter_embeddings_serve_as_targets_exactly():
+    """augment=none: one encoder pass gives the loss and gradients of the two identical ones."""
+    wm = tiny_world_model()
+    batch = random_batch(3, 6, 64)
+    obj = DreamingObjective(feat_dim=wm.feat_dim, embed_dim=wm.encoder.out_dim,
+                            action_dim=ACTION_DIM, image_size=64, overshoot=2, augment="none")
+    results = []
+    for second_pass in (False, True):
+        if second_pass:  # preprocessor B run as its own encoder pass, as with augmentation
+            obj._targets = lambda world_model, images, embed: world_model.encoder(obj._view(images))
+        wm.zero_grad()
+        obj.zero_grad()
+        torch.manual_seed(5)
+        loss, _, _, _ = obj.loss(wm, batch)
+        loss.backward()
+        results.append((loss.detach(), [p.grad.clone() for p in wm.encoder.parameters()],
+                        obj.critic.grad.clone()))
+    (loss_a, enc_a, critic_a), (loss_b, enc_b, critic_b) = results
+    torch.testing.assert_close(loss_a, loss_b)
+    torch.testing.assert_close(critic_a, critic_b)
+    for a, b in zip(enc_a, enc_b):
+        assert a.abs().sum() > 0
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)

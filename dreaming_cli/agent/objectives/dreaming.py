@@ -88,6 +88,13 @@ class DreamingObjective(Objective):
     def filter_view(self, images: torch.Tensor) -> torch.Tensor:
         return self._view(images)
 
+    def _targets(self, world_model: WorldModel, images: torch.Tensor, embed: torch.Tensor) -> torch.Tensor:
+        """e_t of preprocessor B. Without augmentation both preprocessors are the centre crop, so
+        the filter's embeddings are the targets: the same values and gradients as a second pass."""
+        if not (self.crop or self.jitter):
+            return embed
+        return world_model.encoder(self._view(images))
+
     def predictions(self, post: State, rollouts: list[State], actions: torch.Tensor) -> list[torch.Tensor]:
         if self.dynamics is not None:
             return self.dynamics.rollout(post.feat, actions, self.overshoot)
@@ -103,7 +110,7 @@ class DreamingObjective(Objective):
         kl_losses, kl_raws = overshooting_kls(
             post, rollouts[shift:], self.free_nats, first_distance=1 + shift)
         rollouts = rollouts[:K]
-        targets = world_model.encoder(self._view(batch.image))  # preprocessor B
+        targets = self._targets(world_model, batch.image, embed)
         anchors = length - K
         preds = stack_anchors(self.predictions(post, rollouts, batch.action), anchors)
         target = stack_anchors([targets[:, k:] for k in range(K + 1)], anchors)
