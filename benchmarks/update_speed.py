@@ -14,7 +14,7 @@ import torch
 from dreaming_cli.agent.agent import build_agent
 from dreaming_cli.agent.world_model import Batch
 from dreaming_cli.config import build_config
-from dreaming_cli.training.heap import retain_freed_memory
+from dreaming_cli.heap import retain_freed_memory
 
 
 def synthetic_batch(batch: int, length: int, size: int, action_dim: int, device: str) -> Batch:

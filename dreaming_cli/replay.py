@@ -15,6 +15,8 @@ Memory: all episodes live back to back in one flat array per key, so a batch is 
 (`ndarray.resize`, which is realloc: on Linux an mremap that copies nothing, so growing never
 needs twice the memory) by a factor of GROWTH, so allocated bytes stay within GROWTH of the bytes
 used. A smaller factor means more, cheaper grows; 4% keeps the overhead under the 5% budget.
+They are allocated as mapped blocks even when training keeps freed memory on the heap
+(`heap.py`), so that realloc stays an mremap.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from dreaming_cli import fileio
+from dreaming_cli.heap import mapped_blocks
 
 KEYS = ("image", "action", "reward", "discount")
 GROWTH = 1.04
@@ -55,14 +58,15 @@ class _FlatArray:
 
     def _reserve(self, capacity: int) -> None:
         shape = (capacity, *self.data.shape[1:])
-        try:
-            self.data.resize(shape, refcheck=True)
-        except ValueError:
-            # Someone holds a view of the buffer (a debugger, say): realloc would free it under
-            # them, so copy instead, at the price of a brief second copy in memory.
-            grown = np.empty(shape, self.data.dtype)
-            grown[: self.size] = self.data[: self.size]
-            self.data = grown
+        with mapped_blocks():
+            try:
+                self.data.resize(shape, refcheck=True)
+            except ValueError:
+                # Someone holds a view of the buffer (a debugger, say): realloc would free it
+                # under them, so copy instead, at the price of a brief second copy in memory.
+                grown = np.empty(shape, self.data.dtype)
+                grown[: self.size] = self.data[: self.size]
+                self.data = grown
 
 
 class Replay:

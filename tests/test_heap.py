@@ -14,7 +14,7 @@ import pytest
 PROBE = """
 import json, resource, sys
 import torch
-from dreaming_cli.training.heap import retain_freed_memory
+from dreaming_cli.heap import retain_freed_memory
 applied = retain_freed_memory() if sys.argv[1] == "on" else False
 faults = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 torch.manual_seed(0)
@@ -50,6 +50,36 @@ def test_freed_blocks_are_reused_without_page_faults():
     # Retained: the same pages again. (The heap still grows by a block now and then while its
     # free blocks settle: glibc's aligned allocations need a little more than the block freed.)
     assert on["faults"] < activation_pages // 2
+
+
+MAPPED = """
+import json, sys
+import numpy as np
+from dreaming_cli.heap import retain_freed_memory
+from dreaming_cli.replay import _FlatArray
+if sys.argv[1] == "on":
+    retain_freed_memory()
+def region(array):
+    address = array.ctypes.data
+    for line in open("/proc/self/maps"):
+        low, high = (int(v, 16) for v in line.split()[0].split("-"))
+        if low <= address < high:
+            return "heap" if line.rstrip().endswith("[heap]") else "mapped"
+flat, others = _FlatArray((64, 64, 3), np.dtype(np.uint8)), []
+for _ in range(40):  # episodes, with other large blocks allocated between the grows
+    flat.append(np.ones((501, 64, 64, 3), np.uint8))
+    others.append(np.ones(2**20))
+print(json.dumps({"replay": region(flat.data), "other": region(others[-1])}))
+"""
+
+
+@glibc_only
+def test_the_replay_stays_mapped_so_it_grows_by_mremap():
+    for setting, other in (("on", "heap"), ("off", "mapped")):
+        out = subprocess.run([sys.executable, "-c", MAPPED, setting], check=True,
+                             capture_output=True, text=True, timeout=120).stdout
+        regions = json.loads(out.strip().splitlines()[-1])
+        assert regions == {"replay": "mapped", "other": other}, setting
 
 
 def test_trainer_applies_it_on_the_cpu_only_when_configured(monkeypatch, tmp_path):

@@ -21,10 +21,10 @@ from dreaming_cli.agent.world_model import Batch
 from dreaming_cli.config import Config, to_dict
 from dreaming_cli.envs.factory import make_env
 from dreaming_cli.errors import UserError
+from dreaming_cli.heap import retain_freed_memory
 from dreaming_cli.replay import Replay
 from dreaming_cli.training.checkpoint import CheckpointDir, load_checkpoint, restore_rng_states, rng_states
 from dreaming_cli.training.episode import agent_policy, run_episode
-from dreaming_cli.training.heap import retain_freed_memory
 from dreaming_cli.training.metrics import MetricsLogger
 from dreaming_cli.training.progress import Progress
 from dreaming_cli.training.restore import checkpoint_matches

@@ -9,30 +9,58 @@ mmap off for large blocks and trimming off, freed blocks go back to malloc's hea
 update reuses them: no faults after the second update. The cost is a higher resident set
 (freed blocks stay mapped, and the heap fragments a little): peak RSS +30-50% here.
 
+Arrays that must grow in place (the replay's) are allocated inside `mapped_blocks()`: glibc
+reallocs a block that was mapped with mremap, which copies nothing and leaves no hole behind.
+
 This is the process-wide allocator setting that Intel's PyTorch CPU guide gets by preloading
 jemalloc or tcmalloc, done with glibc's own `mallopt` so that nothing needs installing.
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import platform
+from typing import Iterator
 
 # glibc's <malloc.h>
 M_TRIM_THRESHOLD = -1
 M_MMAP_MAX = -4
+_DEFAULT_MMAP_MAX = 65536
 _INT_MAX = 2**31 - 1
+_retained = False
+
+
+def _mallopt():
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    mallopt = libc.mallopt
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return mallopt
 
 
 def retain_freed_memory() -> bool:
     """Turn off mmap for large blocks and heap trimming. False where libc is not glibc."""
     if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
         return False
+    global _retained
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
+        mallopt = _mallopt()
     except (OSError, AttributeError):
         return False
-    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
     # mallopt returns 1 on success.
-    return mallopt(M_MMAP_MAX, 0) == 1 and mallopt(M_TRIM_THRESHOLD, _INT_MAX) == 1
+    _retained = mallopt(M_MMAP_MAX, 0) == 1 and mallopt(M_TRIM_THRESHOLD, _INT_MAX) == 1
+    return _retained
+
+
+@contextlib.contextmanager
+def mapped_blocks() -> Iterator[None]:
+    """Large blocks allocated (or grown) inside are mapped, as by default, even when retained."""
+    if not _retained:
+        yield
+        return
+    mallopt = _mallopt()
+    mallopt(M_MMAP_MAX, _DEFAULT_MMAP_MAX)
+    try:
+        yield
+    finally:
+        mallopt(M_MMAP_MAX, 0)
