@@ -47,14 +47,15 @@ def main() -> None:
 
     gl.select_gl_backend()
     repeats = 3 if args.quick else args.repeats
-    console = Console()
+    console = Console(width=160)  # the table's labels must not be cut, on a terminal or not
     results: dict = {"machine": platform.platform(), "processor": platform.processor(),
                      "torch": torch.__version__, "threads": args.threads, "device": args.device,
                      "update": [], "collection": [], "replay": None}
     if "update" not in args.skip:
         shapes = [(16, 50)] if args.quick else [(50, 50), (16, 50)]
-        table = Table(title=f"update (median of {repeats}, {args.threads} threads, {args.device})")
-        for col in ("method", "batch", "update s", "world model s", "behaviour s", "GFLOP", "GFLOP/s",
+        table = Table(title=f"update ({args.threads} threads, {args.device}): update s is the median of "
+                            f"{repeats}, mean s their mean (with the probe decoder, trained on every tenth)")
+        for col in ("method", "batch", "update s", "mean s", "world model s", "behaviour s", "GFLOP", "GFLOP/s",
                     "peak RSS GB", "faults/update"):
             table.add_column(col, justify="right")
         variants = [dict(method=m, probe=p) for m in METHODS
@@ -70,7 +71,7 @@ def main() -> None:
                 label = variant["method"] + "".join(
                     tag for tag, on in ((" +probe", r["probe"]), (" bf16", r["amp"]),
                                         (" default malloc", not r["retain_freed_memory"])) if on)
-                table.add_row(label, f"{batch}×{length}", f"{r['update_s']:.2f}",
+                table.add_row(label, f"{batch}×{length}", f"{r['update_s']:.2f}", f"{r['update_mean_s']:.2f}",
                               f"{r['world_model_s']:.2f}", f"{r['behavior_s']:.2f}",
                               f"{r.get('gflop', 0):.0f}", f"{r.get('gflop_per_s', 0):.0f}",
                               f"{r['peak_rss_gb']:.2f}", f"{r['page_faults_per_update']:.0f}")

@@ -13,7 +13,7 @@ import torch
 
 from dreaming_cli.agent.agent import build_agent
 from dreaming_cli.agent.world_model import Batch
-from dreaming_cli.config import build_config
+from dreaming_cli.config import build_config, parse_overrides
 from dreaming_cli.heap import retain_freed_memory
 
 
@@ -73,7 +73,9 @@ def time_update(
     total, model = statistics.median(totals), statistics.median(model_parts)
     return {
         "method": method, "preset": preset, "batch": batch, "length": length, "device": device,
-        "probe": probe, "amp": amp, "retain_freed_memory": retain, "repeats": repeats, "update_s": total, "world_model_s": model,
+        "probe": probe, "amp": amp, "retain_freed_memory": retain, "overrides": overrides or {},
+        "repeats": repeats, "update_s": total, "update_mean_s": statistics.mean(totals),
+        "world_model_s": model,
         "behavior_s": total - model, "peak_rss_gb": peak_rss_gb(),
         "page_faults_per_update": statistics.median(faults),
         "threads": torch.get_num_threads(),
@@ -90,14 +92,20 @@ def peak_rss_gb() -> float:
 
 
 def update_flops(method: str, *, preset: str, batch: int, length: int, action_dim: int = 6,
-                 probe: bool = False) -> float:
-    """FLOPs of one update, counted by torch's FlopCounterMode (matmuls and convolutions)."""
+                 probe: bool = False, overrides: dict | None = None) -> float:
+    """FLOPs of one update, counted by torch's FlopCounterMode (matmuls and convolutions).
+
+    The second update is counted: the probe decoder trains on the first (and every tenth), so
+    this is the update the median time measures.
+    """
     from torch.utils.flop_counter import FlopCounterMode
 
     cfg = build_config(preset, {"objective.method": method, "train.batch_size": batch,
-                                "train.seq_len": length, "objective.probe_decoder": probe})
+                                "train.seq_len": length, "objective.probe_decoder": probe,
+                                **(overrides or {})})
     agent = build_agent(cfg, action_dim=action_dim, device="cpu")
     data = synthetic_batch(batch, length, cfg.render_size, action_dim, "cpu")
+    agent.update(data)
     counter = FlopCounterMode(display=False)
     with counter:
         agent.update(data)
@@ -120,15 +128,18 @@ def main() -> None:
     parser.add_argument("--amp", action="store_true", help="bf16 autocast (train.amp)")
     parser.add_argument("--no-retain", action="store_true",
                         help="glibc's default allocator (train.retain_freed_memory=false)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a config override, as for `dreaming train` (repeatable)")
     parser.add_argument("--flops", action="store_true", help="also count FLOPs (one extra update)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    overrides = parse_overrides(args.set)
     result = time_update(args.method, preset=args.preset, batch=args.batch, length=args.length,
                          repeats=args.repeats, device=args.device, probe=args.probe,
-                         amp=args.amp, retain=not args.no_retain)
+                         amp=args.amp, retain=not args.no_retain, overrides=overrides)
     if args.flops:
         flops = update_flops(args.method, preset=args.preset, batch=args.batch,
-                             length=args.length, probe=args.probe)
+                             length=args.length, probe=args.probe, overrides=overrides)
         result["gflop"] = flops / 1e9
         result["gflop_per_s"] = flops / 1e9 / result["update_s"]
     print(json.dumps(result))
