@@ -1,6 +1,13 @@
-"""Bytes the replay holds per stored env step, against the raw uint8 image bytes."""
+"""Bytes the replay holds per stored env step, against the raw uint8 image bytes.
+
+    python -m benchmarks.replay_memory [--episodes 20] [--retain]
+
+`--retain` first applies `train.retain_freed_memory` (as CPU training does), to check that the
+replay's growth still costs no more resident memory than the bytes it holds.
+"""
 from __future__ import annotations
 
+import os
 import tempfile
 from pathlib import Path
 
@@ -11,6 +18,7 @@ from dreaming_cli.replay import Replay
 
 def replay_memory(*, episodes: int = 20, length: int = 500, size: int = 64, action_dim: int = 6) -> dict:
     rng = np.random.default_rng(0)
+    rss_before = resident_bytes()
     with tempfile.TemporaryDirectory() as tmp:
         replay = Replay(Path(tmp), action_dim=action_dim)
         for _ in range(episodes):
@@ -25,4 +33,28 @@ def replay_memory(*, episodes: int = 20, length: int = 500, size: int = 64, acti
         return {"episodes": episodes, "frames": frames, "image_size": size,
                 "held_bytes": replay.total_bytes, "image_bytes": image_bytes,
                 "ratio": replay.total_bytes / image_bytes,
-                "bytes_per_env_step": replay.total_bytes / (episodes * length * 2)}
+                "bytes_per_env_step": replay.total_bytes / (episodes * length * 2),
+                "rss_growth_bytes": resident_bytes() - rss_before}
+
+
+def resident_bytes() -> int:
+    """This process's resident set now (Linux)."""
+    return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def main() -> None:
+    import argparse
+    import json
+
+    from dreaming_cli.heap import retain_freed_memory
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--retain", action="store_true", help="apply train.retain_freed_memory first")
+    args = parser.parse_args()
+    retained = retain_freed_memory() if args.retain else False
+    print(json.dumps({**replay_memory(episodes=args.episodes), "retain_freed_memory": retained}))
+
+
+if __name__ == "__main__":
+    main()
