@@ -166,8 +166,8 @@ class TrainConfig:
     """torch intra-op threads (0: torch's default)."""
     retain_freed_memory: bool = True
     """On the CPU (glibc): keep freed memory in the process instead of returning it to the
-    kernel, so an update reuses its large buffers instead of page-faulting them in again: 1.5x
-    faster updates at the paper config, peak RSS +30-50% (docs/performance.md)."""
+    kernel, so an update reuses its large buffers instead of page-faulting them in again: 1.2-1.3x
+    faster updates at the paper config here, peak RSS +25-60% (docs/performance.md)."""
     compile: bool = False
     """torch.compile the RSSM's prior and posterior steps, the sequential part of every update.
     On this project's 2-core CPU it was slower (docs/performance.md); meant for CUDA."""

@@ -3,11 +3,11 @@
 glibc hands every block above its mmap threshold (32 MB at most) to the kernel on `free` and
 maps fresh pages on the next `malloc`. At the paper config an update's large temporaries (the
 images, the first conv layers' activations and their gradients: 100-300 MB each) are allocated
-anew on every update, so every update faulted them in again, page by page: 1.3 M minor faults,
-about 3 s of an 8.6 s `dreamer` update on this project's 2-core VM (docs/performance.md). With
+anew on every update, so every update faulted them in again, page by page: 1.4 M minor faults,
+1.8-3 s of a 7.5-8.6 s `dreamer` update on this project's 2-core VM (docs/performance.md). With
 mmap off for large blocks and trimming off, freed blocks go back to malloc's heap and the next
 update reuses them: no faults after the second update. The cost is a higher resident set
-(freed blocks stay mapped, and the heap fragments a little): peak RSS +30-50% here.
+(freed blocks stay mapped, and the heap fragments a little): peak RSS +25-60% here.
 
 Arrays that must grow in place (the replay's) are allocated inside `mapped_blocks()`: glibc
 reallocs a block that was mapped with mremap, which copies nothing and leaves no hole behind.
