@@ -6,29 +6,25 @@ images, the first conv layers' activations and their gradients: 100-300 MB each)
 anew on every update, so every update faulted them in again, page by page: 1.4 M minor faults,
 1.8-3 s of a 7.5-8.6 s `dreamer` update on this project's 2-core VM (docs/performance.md). With
 mmap off for large blocks and trimming off, freed blocks go back to malloc's heap and the next
-update reuses them: no faults after the second update. The cost is a higher resident set
+update reuses them: after the first few updates, a handful of faults per update. The cost is a higher resident set
 (freed blocks stay mapped, and the heap fragments a little): peak RSS +25-60% here.
 
-Arrays that must grow in place (the replay's) are allocated inside `mapped_blocks()`: glibc
-reallocs a block that was mapped with mremap, which copies nothing and leaves no hole behind.
+The replay's flat arrays, which must grow in place, live in their own memory maps (replay.py),
+untouched by this.
 
 This is the process-wide allocator setting that Intel's PyTorch CPU guide gets by preloading
 jemalloc or tcmalloc, done with glibc's own `mallopt` so that nothing needs installing.
 """
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import ctypes.util
 import platform
-from typing import Iterator
 
 # glibc's <malloc.h>
 M_TRIM_THRESHOLD = -1
 M_MMAP_MAX = -4
-_DEFAULT_MMAP_MAX = 65536
 _INT_MAX = 2**31 - 1
-_retained = False
 
 
 def _mallopt():
@@ -42,25 +38,9 @@ def retain_freed_memory() -> bool:
     """Turn off mmap for large blocks and heap trimming. False where libc is not glibc."""
     if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
         return False
-    global _retained
     try:
         mallopt = _mallopt()
     except (OSError, AttributeError):
         return False
     # mallopt returns 1 on success.
-    _retained = mallopt(M_MMAP_MAX, 0) == 1 and mallopt(M_TRIM_THRESHOLD, _INT_MAX) == 1
-    return _retained
-
-
-@contextlib.contextmanager
-def mapped_blocks() -> Iterator[None]:
-    """Large blocks allocated (or grown) inside are mapped, as by default, even when retained."""
-    if not _retained:
-        yield
-        return
-    mallopt = _mallopt()
-    mallopt(M_MMAP_MAX, _DEFAULT_MMAP_MAX)
-    try:
-        yield
-    finally:
-        mallopt(M_MMAP_MAX, 0)
+    return mallopt(M_MMAP_MAX, 0) == 1 and mallopt(M_TRIM_THRESHOLD, _INT_MAX) == 1

@@ -12,16 +12,16 @@ allow_pickle=False; a file that can't be read is warned about and left on disk, 
 
 Memory: all episodes live back to back in one flat array per key, so a batch is one fancy index
 `flat[start + arange(L)]` and there is no second copy of any image. The flat arrays grow in place
-(`ndarray.resize`, which is realloc: on Linux an mremap that copies nothing, so growing never
-needs twice the memory) by a factor of GROWTH, so allocated bytes stay within GROWTH of the bytes
+(each in its own private anonymous memory map, grown by mremap, which copies nothing, so growing
+never needs twice the memory) by a factor of GROWTH, so allocated bytes stay within GROWTH of the bytes
 used. A smaller factor means more, cheaper grows; 4% keeps the overhead under the 5% budget.
-They are allocated as mapped blocks even when training keeps freed memory on the heap
-(`heap.py`), so that realloc stays an mremap.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import mmap
 import re
 import warnings
 import zipfile
@@ -31,7 +31,6 @@ from pathlib import Path
 import numpy as np
 
 from dreaming_cli import fileio
-from dreaming_cli.heap import mapped_blocks
 
 KEYS = ("image", "action", "reward", "discount")
 GROWTH = 1.04
@@ -43,11 +42,19 @@ class CorruptEpisodeWarning(UserWarning):
 
 
 class _FlatArray:
-    """One contiguous array over steps that grows in place by GROWTH; `data[:size]` is in use."""
+    """One contiguous array over steps in its own anonymous memory map, grown by GROWTH in place;
+    `data[:size]` is in use.
+
+    A private anonymous map grows with mremap: no copy and no second buffer, whatever the
+    allocator does with the rest of the process's memory (CPU training keeps freed heap memory,
+    `heap.py`, where a realloc'd heap block would be copied and leave a hole behind).
+    """
 
     def __init__(self, item_shape: tuple[int, ...], dtype: np.dtype) -> None:
-        self.data = np.empty((0, *item_shape), dtype)
+        self.item_shape, self.dtype = tuple(item_shape), np.dtype(dtype)
+        self.data = np.empty((0, *self.item_shape), self.dtype)
         self.size = 0
+        self._map: mmap.mmap | None = None
 
     def append(self, values: np.ndarray) -> None:
         need = self.size + len(values)
@@ -57,16 +64,30 @@ class _FlatArray:
         self.size = need
 
     def _reserve(self, capacity: int) -> None:
-        shape = (capacity, *self.data.shape[1:])
-        with mapped_blocks():
+        nbytes = capacity * self.dtype.itemsize * math.prod(self.item_shape)
+        old, self.data = self.data, np.empty(0, self.dtype)  # drop our view, so the map can move
+        if self._map is not None:
+            del old
             try:
-                self.data.resize(shape, refcheck=True)
-            except ValueError:
-                # Someone holds a view of the buffer (a debugger, say): realloc would free it
-                # under them, so copy instead, at the price of a brief second copy in memory.
-                grown = np.empty(shape, self.data.dtype)
-                grown[: self.size] = self.data[: self.size]
-                self.data = grown
+                self._map.resize(nbytes)
+                self.data = self._view(capacity)
+                return
+            except (BufferError, OSError, SystemError, ValueError):
+                # Someone holds a view (a debugger, say), or this OS has no mremap: copy into a
+                # new map, at the price of a brief second copy in memory.
+                old = self._view(len(self._map) // (self.dtype.itemsize * math.prod(self.item_shape)))
+        previous = self._map
+        self._map = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        self.data = self._view(capacity)
+        self.data[: self.size] = old[: self.size]
+        del old
+        if previous is not None:
+            with contextlib.suppress(BufferError):
+                previous.close()  # unmapped now, or when the last outside view goes
+
+    def _view(self, capacity: int) -> np.ndarray:
+        assert self._map is not None
+        return np.frombuffer(self._map, self.dtype).reshape(capacity, *self.item_shape)
 
 
 class Replay:

@@ -65,6 +65,8 @@ def region(array):
         low, high = (int(v, 16) for v in line.split()[0].split("-"))
         if low <= address < high:
             return "heap" if line.rstrip().endswith("[heap]") else "mapped"
+big = np.ones(2**25)  # 256 MB freed: malloc would serve the replay from this free space
+del big
 flat, others = _FlatArray((64, 64, 3), np.dtype(np.uint8)), []
 for _ in range(40):  # episodes, with other large blocks allocated between the grows
     flat.append(np.ones((501, 64, 64, 3), np.uint8))
@@ -74,7 +76,7 @@ print(json.dumps({"replay": region(flat.data), "other": region(others[-1])}))
 
 
 @glibc_only
-def test_the_replay_stays_mapped_so_it_grows_by_mremap():
+def test_the_replay_lives_in_its_own_maps_so_it_grows_by_mremap():
     for setting, other in (("on", "heap"), ("off", "mapped")):
         out = subprocess.run([sys.executable, "-c", MAPPED, setting], check=True,
                              capture_output=True, text=True, timeout=120).stdout
