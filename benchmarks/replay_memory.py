@@ -2,8 +2,8 @@
 
     python -m benchmarks.replay_memory [--episodes 20] [--retain]
 
-`--retain` first applies `train.retain_freed_memory` (as CPU training does), to check that the
-replay's growth still costs no more resident memory than the bytes it holds.
+`--retain` first applies `train.retain_freed_memory` (as CPU training does), to compare the
+process's resident growth with the bytes the replay holds under it.
 """
 from __future__ import annotations
 

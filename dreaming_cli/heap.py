@@ -6,8 +6,9 @@ images, the first conv layers' activations and their gradients: 100-300 MB each)
 anew on every update, so every update faulted them in again, page by page: 1.4 M minor faults,
 1.8-3 s of a 7.5-8.6 s `dreamer` update on this project's 2-core VM (docs/performance.md). With
 mmap off for large blocks and trimming off, freed blocks go back to malloc's heap and the next
-update reuses them: after the first few updates, a handful of faults per update. The cost is a higher resident set
-(freed blocks stay mapped, and the heap fragments a little): peak RSS +25-60% here.
+update reuses them: after the first few updates, a handful of faults per update. The cost is a
+higher resident set (freed blocks stay mapped, and the heap fragments a little): peak RSS
++25-60% here.
 
 The replay's flat arrays, which must grow in place, live in their own memory maps (replay.py),
 untouched by this.

@@ -65,29 +65,24 @@ class _FlatArray:
 
     def _reserve(self, capacity: int) -> None:
         nbytes = capacity * self.dtype.itemsize * math.prod(self.item_shape)
-        old, self.data = self.data, np.empty(0, self.dtype)  # drop our view, so the map can move
+        self.data = np.empty(0, self.dtype)  # our own view must go before the map can move
         if self._map is not None:
-            del old
             try:
                 self._map.resize(nbytes)
-                self.data = self._view(capacity)
+                self.data = self._view(self._map)
                 return
             except (BufferError, OSError, SystemError, ValueError):
-                # Someone holds a view (a debugger, say), or this OS has no mremap: copy into a
-                # new map, at the price of a brief second copy in memory.
-                old = self._view(len(self._map) // (self.dtype.itemsize * math.prod(self.item_shape)))
+                pass  # someone holds a view (a debugger, say), or this OS has no mremap: copy
         previous = self._map
         self._map = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
-        self.data = self._view(capacity)
-        self.data[: self.size] = old[: self.size]
-        del old
-        if previous is not None:
+        self.data = self._view(self._map)
+        if previous is not None:  # a brief second copy in memory
+            self.data[: self.size] = self._view(previous)[: self.size]
             with contextlib.suppress(BufferError):
                 previous.close()  # unmapped now, or when the last outside view goes
 
-    def _view(self, capacity: int) -> np.ndarray:
-        assert self._map is not None
-        return np.frombuffer(self._map, self.dtype).reshape(capacity, *self.item_shape)
+    def _view(self, buffer: mmap.mmap) -> np.ndarray:
+        return np.frombuffer(buffer, self.dtype).reshape(-1, *self.item_shape)
 
 
 class Replay:

@@ -35,7 +35,7 @@ glibc_only = pytest.mark.skipif(
 )
 
 
-def faults_of_three_reallocations(setting: str) -> dict:
+def faults_of_three_steps(setting: str) -> dict:
     out = subprocess.run([sys.executable, "-c", PROBE, setting], check=True, capture_output=True,
                          text=True, timeout=120).stdout
     return json.loads(out.strip().splitlines()[-1])
@@ -43,7 +43,7 @@ def faults_of_three_reallocations(setting: str) -> dict:
 
 @glibc_only
 def test_freed_blocks_are_reused_without_page_faults():
-    off, on = faults_of_three_reallocations("off"), faults_of_three_reallocations("on")
+    off, on = faults_of_three_steps("off"), faults_of_three_steps("on")
     assert on["applied"] and not off["applied"]
     activation_pages = 3 * 600 * 32 * 31 * 31 * 4 // 4096
     assert off["faults"] > activation_pages  # glibc's default: mapped afresh every time
