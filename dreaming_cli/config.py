@@ -110,6 +110,14 @@ class BehaviorConfig:
     """γ of the λ-return."""
     lambda_: float = 0.95
     """λ of the λ-return."""
+    actor_entropy: float = 0.0
+    """η of an entropy bonus on the actor's squashed action distribution (DreamerV2/V3; a
+    deviation from Dreamer v1, which has none: 0). Keeps the tanh-Normal from saturating."""
+    return_norm: bool = False
+    """DreamerV3's return scaling: the actor maximises R / max(1, S), S an EMA of the returns'
+    95th − 5th percentile (a deviation from Dreamer v1: off). Makes η task-independent."""
+    return_norm_decay: float = 0.99
+    """EMA decay of the return scale S."""
 
 
 @dataclass

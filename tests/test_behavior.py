@@ -5,7 +5,7 @@ import pytest
 import torch
 from torch import nn
 
-from dreaming_cli.agent.behavior import Behavior, frozen, lambda_return
+from dreaming_cli.agent.behavior import Behavior, ReturnScale, frozen, lambda_return
 from dreaming_cli.agent.rssm import RSSM, State
 
 
@@ -88,12 +88,13 @@ def test_frozen_restores_flags_after_an_exception():
 
 # ---- Behavior --------------------------------------------------------------------------------
 
-def make_behavior(horizon=4, discount=0.9, lambda_=0.8, seed=0):
+def make_behavior(horizon=4, discount=0.9, lambda_=0.8, seed=0, **options):
     torch.manual_seed(seed)
     rssm = RSSM(action_dim=2, embed_dim=4, stoch=3, deter=5, hidden=8)
     beh = Behavior(feat_dim=rssm.feat_dim, action_dim=2, actor_units=8, actor_layers=1,
                    value_units=8, value_layers=1, actor_init_std=5.0, actor_min_std=1e-4,
-                   actor_mean_scale=5.0, horizon=horizon, discount=discount, lambda_=lambda_)
+                   actor_mean_scale=5.0, horizon=horizon, discount=discount, lambda_=lambda_,
+                   **options)
     return rssm, beh
 
 
@@ -105,9 +106,11 @@ def start_state(rssm: RSSM, n: int, seed: int = 1) -> State:
 
 def test_imagine_shape_and_actions_in_range():
     rssm, beh = make_behavior(horizon=4)
-    states = beh.imagine(rssm, start_state(rssm, 6))
+    states, actions, entropy = beh.imagine(rssm, start_state(rssm, 6))
     assert states.feat.shape == (4, 6, rssm.feat_dim)
     assert states.deter.shape == (4, 6, 5)
+    assert actions.shape == (4, 6, 2) and bool((actions.abs() <= 1).all())
+    assert entropy.shape == ()  # not computed without an entropy bonus
 
 
 def test_actor_loss_with_unit_reward_and_zero_value():
@@ -118,7 +121,7 @@ def test_actor_loss_with_unit_reward_and_zero_value():
         beh.value.net[-1].weight.zero_()
         beh.value.net[-1].bias.zero_()
     reward_head = lambda feat: torch.ones(feat.shape[:-1])  # noqa: E731
-    loss, feat, returns, weight = beh.actor_loss(rssm, reward_head, start_state(rssm, 3))
+    loss, feat, returns, weight, _ = beh.actor_loss(rssm, reward_head, start_state(rssm, 3))
     assert feat.shape == (H, 3, rssm.feat_dim)
     assert returns.shape == weight.shape == (H - 1, 3)
     expected_r = torch.tensor(
@@ -133,7 +136,7 @@ def test_actor_loss_matches_lambda_return_of_the_heads():
     rssm, beh = make_behavior(horizon=4, discount=0.95, lambda_=0.7)
     reward_head = nn.Linear(rssm.feat_dim, 1)
     head = lambda feat: reward_head(feat).squeeze(-1)  # noqa: E731
-    loss, feat, returns, weight = beh.actor_loss(rssm, head, start_state(rssm, 2))
+    loss, feat, returns, weight, _ = beh.actor_loss(rssm, head, start_state(rssm, 2))
     with torch.no_grad():
         r, v = head(feat), beh.value(feat)
         ref = lambda_return(r[:-1], v[:-1], torch.full_like(r[:-1], 0.95), v[-1], 0.7)
@@ -190,3 +193,71 @@ def test_actor_sees_detached_features_as_in_dreamer_v1():
     start = start._replace(stoch=start.stoch.requires_grad_())
     beh.imagine(rssm, start)
     assert seen == [False, False, False]
+
+
+# ---- the deviations: return scaling and entropy bonus ------------------------------------------
+
+def test_return_scale_is_the_percentile_range_then_its_ema_and_never_below_one():
+    scale = ReturnScale(decay=0.9)
+    first = torch.linspace(0, 100, 101)  # P5 = 5, P95 = 95
+    assert float(scale.update(first)) == pytest.approx(90.0)
+    second = torch.linspace(0, 10, 101)  # spread 9
+    assert float(scale.update(second)) == pytest.approx(0.9 * 90 + 0.1 * 9)
+    small = ReturnScale(decay=0.9)
+    assert float(small.update(torch.linspace(0, 0.5, 11))) == 1.0  # max(1, S)
+
+
+def test_return_norm_divides_the_actor_objective_by_the_scale():
+    plain_rssm, plain = make_behavior(horizon=4)
+    _, scaled = make_behavior(horizon=4, return_norm=True)  # same seed: same weights
+    head = nn.Linear(plain_rssm.feat_dim, 1)
+    reward_head = lambda feat: 50.0 * head(feat).squeeze(-1)  # noqa: E731  a spread above 1
+    torch.manual_seed(3)
+    ref = plain.actor_loss(plain_rssm, reward_head, start_state(plain_rssm, 8))
+    torch.manual_seed(3)
+    got = scaled.actor_loss(plain_rssm, reward_head, start_state(plain_rssm, 8))
+    torch.testing.assert_close(got.returns, ref.returns)  # the value still regresses raw returns
+    s = got.metrics["imagine/return_scale"]
+    assert float(s) > 1.0
+    torch.testing.assert_close(got.loss, ref.loss / s)
+
+
+def test_entropy_bonus_adds_eta_times_the_weighted_entropy_estimate():
+    rssm, plain = make_behavior(horizon=4)
+    _, bonus = make_behavior(horizon=4, actor_entropy=0.1)
+    reward_head = lambda feat: torch.zeros(feat.shape[:-1])  # noqa: E731
+    torch.manual_seed(4)
+    ref = plain.actor_loss(rssm, reward_head, start_state(rssm, 5))
+    torch.manual_seed(4)
+    states, actions, entropy = bonus.imagine(rssm, start_state(rssm, 5))
+    assert entropy.shape == (4, 5)
+    torch.manual_seed(4)
+    got = bonus.actor_loss(rssm, reward_head, start_state(rssm, 5))
+    torch.testing.assert_close(got.loss, ref.loss - 0.1 * (ref.weight * entropy.detach()[:-1]).mean())
+
+
+def test_entropy_bonus_pulls_a_saturated_actor_back_from_the_tanh_edges():
+    """With no reward signal, maximising the squashed distribution's entropy (tanh Jacobian
+    included) must move actions off ±1: the failure mode of Dreamer v1's init std 5."""
+    rssm, beh = make_behavior(horizon=3, actor_entropy=1.0)
+    flat = lambda feat: torch.zeros(feat.shape[:-1])  # noqa: E731
+    opt = torch.optim.Adam(beh.actor.parameters(), lr=1e-2)
+    start = start_state(rssm, 64)
+    with frozen(rssm, beh.value):
+        before = beh.actor_loss(rssm, flat, start).metrics
+        for _ in range(100):
+            opt.zero_grad()
+            beh.actor_loss(rssm, flat, start).loss.backward()
+            opt.step()
+        after = beh.actor_loss(rssm, flat, start).metrics
+    assert float(before["imagine/action_saturated"]) > 0.4  # init std 5: mostly at the edges
+    assert float(after["imagine/action_saturated"]) < 0.1
+    assert float(after["imagine/entropy"]) > float(before["imagine/entropy"]) + 2.0
+
+
+def test_without_the_deviations_the_state_dict_is_dreamer_v1s():
+    """Old checkpoints keep loading: return scaling adds buffers only when it is on."""
+    _, plain = make_behavior()
+    _, scaled = make_behavior(return_norm=True)
+    assert not any(k.startswith("return_scale") for k in plain.state_dict())
+    assert {"return_scale.range", "return_scale.initialised"} <= set(scaled.state_dict())

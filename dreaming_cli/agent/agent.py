@@ -126,8 +126,9 @@ class Agent(nn.Module):
         start = post.detach().map(lambda x: x.reshape(-1, x.shape[-1]))
         graph = torch.enable_grad() if train_actor else torch.no_grad()
         with frozen(self.world_model, self.behavior.value), self._autocast(), graph:
-            actor_loss, feat, returns, weight = self.behavior.actor_loss(
+            imagined = self.behavior.actor_loss(
                 self.world_model.rssm, self.world_model.reward, start)
+        actor_loss, feat, returns, weight = imagined[:4]
         with self._autocast():
             value_loss = self.behavior.value_loss(feat, returns, weight)
         self._check_finite({"loss/actor": actor_loss, "loss/value": value_loss})
@@ -138,6 +139,7 @@ class Agent(nn.Module):
         metrics.update({
             "loss/actor": actor_loss, "loss/value": value_loss,
             "imagine/return": returns.mean(), "imagine/action_std": self._action_std(feat),
+            **imagined.metrics,
         })
         return {k: v.detach().float() for k, v in metrics.items()}
 
@@ -186,7 +188,8 @@ def build_agent(cfg: Config, *, action_dim: int, device: torch.device | str) -> 
         actor_layers=m.actor_layers, value_units=m.value_units, value_layers=m.value_layers,
         actor_init_std=m.actor_init_std, actor_min_std=m.actor_min_std,
         actor_mean_scale=m.actor_mean_scale, horizon=b.horizon, discount=b.discount,
-        lambda_=b.lambda_)
+        lambda_=b.lambda_, actor_entropy=b.actor_entropy, return_norm=b.return_norm,
+        return_norm_decay=b.return_norm_decay)
     has_probe = cfg.objective.probe_decoder and cfg.objective.method != "dreamer"
     probe = Decoder(feat_dim=world_model.feat_dim, depth=m.cnn_depth) if has_probe else None
     agent = Agent(
