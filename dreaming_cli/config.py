@@ -147,11 +147,13 @@ class TrainConfig:
     train_steps: int = 100
     """Gradient updates per training phase."""
     pretrain: int = 0
-    """Extra updates in the first training phase, on the prefill data alone (the official
-    Dreamer v1 code's `pretrain`): the world model sees the data before the actor acts on it."""
+    """Updates of the first training phase, on the prefill data, in place of `train_steps`
+    (the official Dreamer v1 code's `pretrain`: every part trains, the actor included; its
+    100 equals train_steps at the paper config). 0: the first phase is like the others."""
     actor_warmup: int = 0
     """Updates at the start of a run that train the world model and the value but not the
-    actor: it then acts on a model that has learned something, not on its first guesses."""
+    actor (a deviation from Dreamer v1, which has no such wait: 0); the actor then acts on a
+    model that has learned something, not on its first guesses."""
     batch_size: int = 50
     """Sequences per batch (B)."""
     seq_len: int = 50
@@ -226,7 +228,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         # goes to updates rather than rendering. Scores compare with random at the same repeat.
         "env.action_repeat": 8,
         "train.steps": 40_000,
-        "train.pretrain": 100,
+        # 150 updates on the prefill data (the first phase's 50 and 100 more).
+        "train.pretrain": 150,
         # The actor waits for 1000 updates (to ~14K env steps). Trained from the first update,
         # it chased the young model's errors to a constant saturated push within 100 updates,
         # at every repeat and discount tried, and tanh saturation made that permanent.

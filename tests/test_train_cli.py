@@ -94,9 +94,11 @@ def test_save_load_act_round_trip_gives_identical_actions(method, tmp_path):
     np.testing.assert_array_equal(actions(original), actions(restored.agent))
 
 
-def test_pretrain_adds_updates_to_the_first_training_phase_only(tmp_path):
+def test_pretrain_replaces_the_first_training_phase_as_in_dreamer_v1(tmp_path):
+    """The official code trains `pretrain` updates (model, actor and value) in place of the
+    first phase's `train_steps`, then `train_steps` per phase."""
     # smoke: prefill 200, train every 100 env steps for 2 updates; phases at 200, 300 and 400
     cfg = build_config("smoke", {"train.pretrain": 5})
     Trainer(cfg, RunDir(tmp_path)).run_training()
     final = load_checkpoint(tmp_path / "checkpoints" / "latest.pt")
-    assert final["counters"]["updates"] == 5 + 3 * 2
+    assert final["counters"]["updates"] == 5 + 2 * 2

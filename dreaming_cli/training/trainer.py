@@ -230,7 +230,8 @@ class Trainer:
 
     def _train_phase(self) -> None:
         t = self.cfg.train
-        updates = t.train_steps + (t.pretrain if self.counters.updates == 0 else 0)
+        first = self.counters.updates == 0 and t.pretrain > 0
+        updates = t.pretrain if first else t.train_steps
         started = time.perf_counter()
         for _ in range(updates):
             data = self.replay.sample(t.batch_size, t.seq_len, self.rng)
