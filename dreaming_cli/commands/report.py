@@ -18,7 +18,10 @@ from dreaming_cli.errors import UserError
               help="Evaluation episodes per run: the last N, counting back through the evaluations.")
 @click.option("--decimals", type=int, default=0, show_default=True, help="Decimals of mean and std (md, latex).")
 @click.option("--out", type=click.Path(path_type=Path), default=None, help="Write the table to FILE instead of stdout.")
-def report(runs, step, fmt, episodes, decimals, out):
+@click.option("--compare", is_flag=True,
+              help="After the table, every column against the first (Dreaming) per task: difference, "
+                   "bootstrap interval over seeds, Welch's t (md only).")
+def report(runs, step, fmt, episodes, decimals, out, compare):
     """Tasks × methods table of RUNS (run directories, or folders searched for them).
 
     Each cell: mean ± std over seeds × the last --episodes evaluation episodes, with
@@ -30,6 +33,8 @@ def report(runs, step, fmt, episodes, decimals, out):
         raise UserError(f"--episodes must be at least 1, got {episodes}")
     if not 0 <= decimals <= 6:
         raise UserError(f"--decimals must be between 0 and 6, got {decimals}")
+    if compare and fmt != "md":
+        raise UserError("--compare writes Markdown: use it with --format md")
     if out is not None and not out.parent.resolve().is_dir():
         raise UserError(f"Folder of --out does not exist: {out.parent}")
     from dreaming_cli import fileio
@@ -40,6 +45,10 @@ def report(runs, step, fmt, episodes, decimals, out):
     table = tables.build_table(records, step=step, episodes=episodes)
     table.notes[:0] = notes
     text = tables.render(table, fmt, decimals)
+    if compare:
+        from dreaming_cli.analysis import compare as comparing
+
+        text += "\n" + comparing.to_markdown(comparing.compare(table), decimals)
     if fmt == "csv":  # the document stays machine-readable; md and LaTeX carry their notes
         for note in table.notes:
             click.echo(f"note: {note}", err=True)

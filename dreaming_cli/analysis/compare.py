@@ -1,0 +1,131 @@
+"""How sure a table's differences are: each column against a reference column, per task, over seeds.
+
+The unit of replication is the seed (a run): its score is the mean of its evaluation episodes
+in the cell. Episodes of one run are not independent samples of the method, so the tests
+below never treat them as such:
+- Welch's t over the per-seed scores (unequal variances), two-sided p;
+- a 95% bootstrap interval of the difference of means, resampling seeds with replacement and
+  then episodes within each resampled seed (a hierarchical bootstrap), seeded, so a report is
+  reproducible.
+With fewer than `MIN_SEEDS` seeds on either side the verdict says so, whatever the numbers.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from dreaming_cli.analysis.runs import Column
+from dreaming_cli.analysis.table import Cell, Table
+
+MIN_SEEDS = 3
+"""Below this many seeds per side a difference is reported but not judged."""
+BOOTSTRAP_SAMPLES = 10_000
+
+
+@dataclasses.dataclass(frozen=True)
+class Comparison:
+    task: str
+    column: Column
+    reference: Column
+    delta: float
+    """Mean of the column's seed scores minus the reference's."""
+    ci: tuple[float, float]
+    t: float
+    df: float
+    p: float
+    seeds: tuple[int, int]
+
+    @property
+    def verdict(self) -> str:
+        if min(self.seeds) < MIN_SEEDS:
+            return f"too few seeds to tell ({self.seeds[0]} vs {self.seeds[1]}; {MIN_SEEDS}+ each needed)"
+        low, high = self.ci
+        if low > 0 and self.p < 0.05:
+            return "ahead"
+        if high < 0 and self.p < 0.05:
+            return "behind"
+        return "no clear difference"
+
+
+def seed_scores(cell: Cell) -> np.ndarray:
+    return np.array([np.mean(run.returns) for run in cell.runs], dtype=float)
+
+
+def welch(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
+    """(t, df, two-sided p) of mean(a) − mean(b); nan where a side has one seed or no spread."""
+    if len(a) < 2 or len(b) < 2:
+        return math.nan, math.nan, math.nan
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+    if va + vb == 0:
+        return math.nan, math.nan, math.nan
+    t = (a.mean() - b.mean()) / math.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
+    from scipy import stats  # a dependency of dm_control; imported only here
+
+    return float(t), float(df), float(2 * stats.t.sf(abs(t), df))
+
+
+def bootstrap_ci(
+    a: Sequence[Sequence[float]], b: Sequence[Sequence[float]], *, samples: int = BOOTSTRAP_SAMPLES,
+    seed: int = 0, level: float = 0.95,
+) -> tuple[float, float]:
+    """Interval of mean(seed scores of a) − mean(seed scores of b); a, b: episodes per seed."""
+    rng = np.random.default_rng(seed)
+
+    def resampled_means(runs: Sequence[Sequence[float]]) -> np.ndarray:
+        runs = [np.asarray(r, dtype=float) for r in runs]
+        picks = rng.integers(0, len(runs), size=(samples, len(runs)))
+        scores = np.empty((samples, len(runs)))
+        for i, run in enumerate(runs):
+            episodes = rng.integers(0, len(run), size=(samples, len(run)))
+            scores[:, i] = run[episodes].mean(axis=1)
+        return np.take_along_axis(scores, picks, axis=1).mean(axis=1)
+
+    diff = resampled_means(a) - resampled_means(b)
+    tail = (1 - level) / 2
+    return float(np.quantile(diff, tail)), float(np.quantile(diff, 1 - tail))
+
+
+def compare(table: Table, reference: Column | None = None) -> list[Comparison]:
+    """Every other column of every task against `reference` (default: the first column)."""
+    if not table.columns:
+        return []
+    reference = table.columns[0] if reference is None else reference
+    out = []
+    for task in table.tasks:
+        ref = table.cell(task, reference)
+        if ref is None:
+            continue
+        for column in table.columns:
+            cell = table.cell(task, column)
+            if column == reference or cell is None:
+                continue
+            a, b = seed_scores(cell), seed_scores(ref)
+            t, df, p = welch(a, b)
+            ci = bootstrap_ci([r.returns for r in cell.runs], [r.returns for r in ref.runs])
+            out.append(Comparison(task, column, reference, float(a.mean() - b.mean()), ci, t, df, p,
+                                  (len(a), len(b))))
+    return out
+
+
+def to_markdown(comparisons: Sequence[Comparison], decimals: int = 0) -> str:
+    if not comparisons:
+        return "No two columns share a task: nothing to compare.\n"
+    lines = [
+        "Each column against the reference, per task: Δ = difference of the means of per-seed "
+        "scores (a seed's score: the mean of its evaluation episodes); 95% interval from a "
+        f"hierarchical bootstrap (seeds, then episodes; {BOOTSTRAP_SAMPLES} samples); Welch's t "
+        "over seeds, two-sided p.", "",
+        "| Task | Column | vs | Δ | 95% CI | Welch t (df) | p | verdict |",
+        "|:--|:--|:--|--:|--:|--:|--:|:--|",
+    ]
+    f = f".{decimals}f"
+    for c in comparisons:
+        welch_text = "—" if math.isnan(c.t) else f"{c.t:.2f} ({c.df:.1f})"
+        p_text = "—" if math.isnan(c.p) else f"{c.p:.3f}"
+        lines.append(f"| {c.task} | {c.column.label} | {c.reference.label} | {c.delta:+{f}} | "
+                     f"[{c.ci[0]:{f}}, {c.ci[1]:{f}}] | {welch_text} | {p_text} | {c.verdict} |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,98 @@
+"""`dreaming report --compare`: Welch's t and the hierarchical bootstrap over seeds, checked by hand
+on run directories written here (config.json + metrics.jsonl, read by the real loader)."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dreaming_cli.analysis import compare as comparing
+from dreaming_cli.analysis import table as tables
+from dreaming_cli.analysis.runs import load_runs
+from dreaming_cli.config import build_config, to_dict
+
+
+def write_run(root: Path, method: str, seed: int, returns: list[float]) -> None:
+    cfg = build_config("smoke", {"objective.method": method}, task="cup-catch", seed=seed)
+    run = root / method / f"seed{seed}"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps(to_dict(cfg)))
+    row = {"step": 400, "eval/returns": returns, "final": 1.0}
+    (run / "metrics.jsonl").write_text(json.dumps(row) + "\n")
+
+
+SCORES = {
+    "dreaming": [[500.0, 520.0], [610.0, 590.0], [450.0, 470.0]],
+    "dreamer": [[300.0, 320.0], [280.0, 260.0], [350.0, 330.0]],
+}
+
+
+@pytest.fixture
+def runs(tmp_path) -> Path:
+    for method, per_seed in SCORES.items():
+        for seed, returns in enumerate(per_seed):
+            write_run(tmp_path, method, seed, returns)
+    return tmp_path
+
+
+def test_welch_is_the_textbook_formula():
+    a, b = np.array([510.0, 600.0, 460.0]), np.array([310.0, 270.0, 340.0])
+    t, df, p = comparing.welch(a, b)
+    va, vb = a.var(ddof=1) / 3, b.var(ddof=1) / 3
+    assert t == pytest.approx((a.mean() - b.mean()) / math.sqrt(va + vb))
+    assert df == pytest.approx((va + vb) ** 2 / (va ** 2 / 2 + vb ** 2 / 2))
+    from scipy import stats
+
+    ref = stats.ttest_ind(a, b, equal_var=False)
+    assert t == pytest.approx(ref.statistic) and p == pytest.approx(ref.pvalue)
+
+
+def test_welch_needs_two_seeds_a_side():
+    assert all(math.isnan(x) for x in comparing.welch(np.array([1.0]), np.array([1.0, 2.0])))
+
+
+def test_bootstrap_interval_holds_the_difference_and_shrinks_with_no_spread():
+    a, b = [[10.0, 12.0], [14.0, 16.0]], [[1.0, 3.0], [2.0, 4.0]]
+    low, high = comparing.bootstrap_ci(a, b, samples=4000)
+    assert 0 < low <= 13.0 - 2.5 <= high  # the observed difference (13 − 2.5) inside, 0 outside
+    assert comparing.bootstrap_ci(a, b, samples=4000) == (low, high)  # seeded: reproducible
+    assert comparing.bootstrap_ci([[5.0, 5.0]] * 3, [[2.0, 2.0]] * 3) == (3.0, 3.0)
+
+
+def test_compare_against_dreaming_per_task(runs):
+    records, _ = load_runs([runs])
+    table = tables.build_table(records)
+    (only,) = comparing.compare(table)
+    assert only.reference.method == "dreaming" and only.column.method == "dreamer"
+    dreaming = np.array([np.mean(r) for r in SCORES["dreaming"]])
+    dreamer = np.array([np.mean(r) for r in SCORES["dreamer"]])
+    assert only.delta == pytest.approx(dreamer.mean() - dreaming.mean())
+    assert only.seeds == (3, 3)
+    assert only.ci[1] < 0 and only.p < 0.05 and only.verdict == "behind"
+
+
+def test_two_seeds_are_reported_but_not_judged(tmp_path):
+    for method, per_seed in SCORES.items():
+        for seed, returns in enumerate(per_seed[:2]):
+            write_run(tmp_path, method, seed, returns)
+    records, _ = load_runs([tmp_path])
+    (only,) = comparing.compare(tables.build_table(records))
+    assert only.verdict.startswith("too few seeds to tell")
+
+
+def test_report_compare_through_the_cli(runs):
+    env = {**os.environ, "COLUMNS": "200"}
+    result = subprocess.run([sys.executable, "-m", "dreaming_cli", "report", str(runs), "--compare"],
+                            capture_output=True, text=True, env=env, timeout=120)
+    assert result.returncode == 0, result.stderr
+    row = next(line for line in result.stdout.splitlines() if line.startswith("| cup-catch | Dreamer"))
+    assert "| Dreaming |" in row and row.rstrip().endswith("| behind |")
+    bad = subprocess.run([sys.executable, "-m", "dreaming_cli", "report", str(runs), "--compare",
+                          "--format", "csv"], capture_output=True, text=True, env=env, timeout=120)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
