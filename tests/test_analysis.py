@@ -192,6 +192,24 @@ def test_plot_writes_one_panel_per_task(sweep_root, second_task, tmp_path):
     assert "min–max" in fig.get_suptitle()
 
 
+def test_plot_draws_other_metrics_one_row_each(sweep_root, tmp_path):
+    out = tmp_path / "metrics.png"
+    result = dreaming("plot", sweep_root, "--metric", "train/return", "--metric", "imagine/action_std",
+                      "--out", out)
+    assert result.returncode == 0, result.stderr
+    assert "2 panels" in result.stderr
+    records, _ = runs_module.load_runs([sweep_root])
+    fig = plots.learning_curves(records, metrics=("train/return", "imagine/action_std"))
+    left = [ax for ax in fig.axes if ax.get_visible()]
+    assert [ax.get_ylabel() for ax in left] == ["train/return", "imagine/action_std"]
+    run = sweep_root / TASK / "dreaming" / "seed0"
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    by_hand = [(r["step"], r["imagine/action_std"]) for r in rows if "imagine/action_std" in r]
+    assert by_hand and runs_module.metric_curve(run, "imagine/action_std") == by_hand
+    unknown = dreaming("plot", sweep_root, "--metric", "no/such", "--out", tmp_path / "x.png")
+    assert unknown.returncode == 2 and "no/such" in unknown.stderr and not (tmp_path / "x.png").exists()
+
+
 def test_random_line_is_the_mean_prefill_return(sweep_root):
     records, _ = runs_module.load_runs([sweep_root])
     by_hand = [row["train/return"] for m, s in RUNS

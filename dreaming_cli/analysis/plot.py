@@ -2,7 +2,8 @@
 
 Each line is the mean over seeds of each run's evaluation return at that step; the band is
 ±1 std over seeds (or their min–max). The dashed grey line is a uniform-random policy's return:
-the mean train/return of the prefill episodes. matplotlib is imported here only, and drawn with
+the mean train/return of the prefill episodes. Other metrics of metrics.jsonl (train/return,
+imagine/action_std, ...) can be drawn too, one row of panels per metric. matplotlib is imported here only, and drawn with
 its Agg canvas directly (no pyplot, no global backend switch).
 """
 from __future__ import annotations
@@ -12,7 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from dreaming_cli import fileio
-from dreaming_cli.analysis.runs import Column, RunRecord
+from dreaming_cli.analysis.runs import Column, RunRecord, metric_curve
 from dreaming_cli.analysis.table import format_steps, task_order
 from dreaming_cli.errors import UserError
 
@@ -21,11 +22,22 @@ FORMATS = ("png", "pdf", "svg")
 _BAND_TEXT = {"std": "mean ± 1 std over seeds", "minmax": "mean, min–max over seeds"}
 
 
-def mean_curve(runs: Sequence[RunRecord], band: str = "std") -> tuple[list[int], list[float], list[float], list[float]]:
-    """Steps, mean, band low, band high over the runs that evaluated at each step."""
+EVAL_RETURN = "eval/return"
+RETURN_METRICS = (EVAL_RETURN, "train/return")
+"""Metrics drawn with the random policy's line."""
+
+
+def run_curve(run: RunRecord, metric: str = EVAL_RETURN) -> list[tuple[int, float]]:
+    return run.curve() if metric == EVAL_RETURN else metric_curve(run.path, metric)
+
+
+def mean_curve(
+    runs: Sequence[RunRecord], band: str = "std", metric: str = EVAL_RETURN,
+) -> tuple[list[int], list[float], list[float], list[float]]:
+    """Steps, mean, band low, band high over the runs that logged `metric` at each step."""
     by_step: dict[int, list[float]] = {}
     for run in runs:
-        for step, value in run.curve():
+        for step, value in run_curve(run, metric):
             by_step.setdefault(step, []).append(value)
     steps, means, lows, highs = [], [], [], []
     for step, values in sorted(by_step.items()):
@@ -48,8 +60,9 @@ def random_score(runs: Sequence[RunRecord]) -> float | None:
     return sum(values) / len(values) if values else None
 
 
-def learning_curves(records: Sequence[RunRecord], *, band: str = "std"):
-    """A matplotlib Figure: one panel per task (paper order), one colour per column."""
+def learning_curves(records: Sequence[RunRecord], *, band: str = "std",
+                    metrics: Sequence[str] = (EVAL_RETURN,)):
+    """A matplotlib Figure: one panel per task (paper order) and metric, one colour per column."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.ticker import FuncFormatter
@@ -60,7 +73,8 @@ def learning_curves(records: Sequence[RunRecord], *, band: str = "std"):
     columns = sorted({r.column for r in records}, key=lambda c: c.sort_key)
     colours = _colours(columns)
     ncols = len(tasks) if len(tasks) <= 3 else min(4, math.ceil(math.sqrt(len(tasks))))
-    nrows = math.ceil(len(tasks) / ncols)
+    task_rows = math.ceil(len(tasks) / ncols)
+    nrows = task_rows * len(metrics)
     width = max(6.4, 4.2 * ncols)
     # a legend entry is its marker plus ~0.075 in per character at 10 pt: long labels, fewer per row
     longest = max([len(c.label) for c in columns] + [len("random (prefill)")])
@@ -71,14 +85,16 @@ def learning_curves(records: Sequence[RunRecord], *, band: str = "std"):
     axes = fig.subplots(nrows, ncols, squeeze=False)
     steps_axis = FuncFormatter(lambda x, _: format_steps(int(x)) if x >= 0 else "")
     handles: dict[str, object] = {}
-    for index, task in enumerate(tasks):
-        ax = axes[index // ncols][index % ncols]
+    panels = [(m, index, task) for m, metric in enumerate(metrics) for index, task in enumerate(tasks)]
+    for m, index, task in panels:
+        metric = metrics[m]
+        ax = axes[m * task_rows + index // ncols][index % ncols]
         task_runs = [r for r in records if r.task == task]
         for column in columns:
             runs = [r for r in task_runs if r.column == column]
             if not runs:
                 continue
-            steps, mean, low, high = mean_curve(runs, band)
+            steps, mean, low, high = mean_curve(runs, band, metric)
             if not steps:
                 continue
             colour = colours[column]
@@ -87,7 +103,7 @@ def learning_curves(records: Sequence[RunRecord], *, band: str = "std"):
             if len(runs) > 1:
                 ax.fill_between(steps, low, high, color=colour, alpha=0.2, lw=0)
             handles.setdefault(column.label, line)
-        chance = random_score(task_runs)
+        chance = random_score(task_runs) if metric in RETURN_METRICS else None
         if chance is not None:
             handles.setdefault("random (prefill)", ax.axhline(chance, color="0.45", ls="--", lw=1.2,
                                                               label="random (prefill)"))
@@ -98,10 +114,12 @@ def learning_curves(records: Sequence[RunRecord], *, band: str = "std"):
         ax.grid(alpha=0.3)
         ax.set_xlabel("env steps", fontsize=9)
         if index % ncols == 0:
-            ax.set_ylabel("eval return", fontsize=10)
-    for index in range(len(tasks), nrows * ncols):
-        axes[index // ncols][index % ncols].set_visible(False)
-    fig.suptitle(f"Evaluation return ({_BAND_TEXT[band]})", fontsize=12)
+            ax.set_ylabel("eval return" if metric == EVAL_RETURN else metric, fontsize=10)
+    for m in range(len(metrics)):
+        for index in range(len(tasks), task_rows * ncols):
+            axes[m * task_rows + index // ncols][index % ncols].set_visible(False)
+    title = "Evaluation return" if list(metrics) == [EVAL_RETURN] else ", ".join(metrics)
+    fig.suptitle(f"{title} ({_BAND_TEXT[band]})", fontsize=12)
     fig.legend(list(handles.values()), list(handles), loc="outside lower center",
                ncols=min(per_row, len(handles)), fontsize=10, frameon=False)
     return fig

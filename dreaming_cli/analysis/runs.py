@@ -212,6 +212,17 @@ def read_run(path: Path) -> RunRecord:
     )
 
 
+def metric_curve(path: Path, key: str) -> list[tuple[int, float]]:
+    """(step, value) of every metrics.jsonl row of the run at `path` with a finite `key`."""
+    run = RunDir(Path(path))
+    if not run.metrics.exists():
+        return []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rows = read_metrics(run.metrics)
+    return [(int(r["step"]), float(v[0])) for r in rows if (v := _finite([r.get(key)]))]
+
+
 def find_run_dirs(path: Path) -> list[Path]:
     """`path` itself if it is a run directory, else every run directory below it (sorted)."""
     path = Path(path)

@@ -14,7 +14,10 @@ from dreaming_cli.errors import UserError
               help="Image to write: .png, .pdf or .svg.")
 @click.option("--band", type=click.Choice(["std", "minmax"]), default="std", show_default=True,
               help="Shaded band over seeds: ±1 std, or min–max.")
-def plot(runs, out, band):
+@click.option("--metric", "metrics", multiple=True, default=("eval/return",), show_default=True,
+              help="A metrics.jsonl key to draw (repeatable: one row of panels each), e.g. train/return, "
+                   "imagine/action_std.")
+def plot(runs, out, band, metrics):
     """Evaluation return vs env steps of RUNS (run directories, or folders searched for them).
 
     Lines: mean over seeds; shaded: the --band over seeds; dashed grey: the random policy of the
@@ -31,7 +34,13 @@ def plot(runs, out, band):
     records, notes = load_runs(runs)
     for note in notes:
         click.echo(f"note: {note}", err=True)
-    fig = learning_curves(records, band=band)
+    from dreaming_cli.analysis.plot import run_curve
+
+    for metric in metrics:
+        if not any(run_curve(r, metric) for r in records):
+            raise UserError(f"--metric {metric}: no run logged it (keys are those of metrics.jsonl, "
+                            "e.g. eval/return, train/return, imagine/action_std)")
+    fig = learning_curves(records, band=band, metrics=metrics)
     save_figure(fig, out)
     panels = sum(ax.get_visible() for ax in fig.axes)
     click.echo(f"wrote {out} ({panels} panel{'s' * (panels != 1)}, {len(records)} runs)", err=True)
