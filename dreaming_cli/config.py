@@ -16,6 +16,7 @@ from dreaming_cli.errors import ConfigError
 
 METHODS = ("dreaming", "dreamer", "dreamer-nce")
 AUGMENTS = ("crop", "none", "jitter", "crop+jitter")
+EVAL_ACTIONS = ("mean", "sample-mode")
 CONTRAST_DYNAMICS = ("linear", "shared")
 
 
@@ -164,6 +165,10 @@ class TrainConfig:
     """Env steps between evaluations (mean action, no noise)."""
     eval_episodes: int = 1
     """Episodes per periodic evaluation."""
+    eval_action: str = "mean"
+    """Action of evaluation (no noise): `mean`, tanh of the actor's mean; or `sample-mode`, Dreamer
+    v1's official choice, the likeliest of 100 draws under the squashed density, which sits
+    near ±1 while the actor's std is large. The two agree once the std is small."""
     final_eval_episodes: int = 10
     """Episodes of the evaluation after the last step (the paper's 10 consecutive episodes)."""
     checkpoint_every: int = 10_000
@@ -378,6 +383,8 @@ def validate(cfg: Config) -> None:
             f"Unknown contrast dynamics '{obj.contrast_dynamics}'. Choices: linear, shared",
         ),
         (obj.overshoot >= 0, "objective.overshoot must be ≥ 0"),
+        (cfg.train.eval_action in EVAL_ACTIONS,
+         f"Unknown train.eval_action '{cfg.train.eval_action}'. Choices: {', '.join(EVAL_ACTIONS)}"),
         (obj.probe_every > 0, "objective.probe_every must be positive"),
         (cfg.train.steps > 0, f"train.steps must be positive, got {cfg.train.steps}"),
         (cfg.train.batch_size > 0, "train.batch_size must be positive"),

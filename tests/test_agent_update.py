@@ -274,3 +274,27 @@ def test_compiled_rssm_steps_give_the_eager_update(monkeypatch):
     got = compiled.update(batch)
     for key in ("loss/model", "loss/kl_0", "loss/reward", "loss/actor", "loss/value"):
         assert got[key].item() == pytest.approx(want[key].item(), rel=1e-4, abs=1e-5), key
+
+
+def test_eval_action_follows_the_config():
+    """`mean` acts with tanh(mean); `sample-mode` with Dreamer v1's likeliest of 100 draws."""
+    image = torch.randint(0, 256, (3, 64, 64, 3), dtype=torch.uint8).numpy()
+    _, mean_agent = make()
+    _, mode_agent = make({"train.eval_action": "sample-mode"})  # same seed: same weights
+    torch.manual_seed(1)
+    mean_action, state = mean_agent.act(image, None, explore=False)
+    torch.manual_seed(1)
+    mode_action, _ = mode_agent.act(image, None, explore=False)
+    torch.manual_seed(1)
+    latent, _ = mean_agent.world_model.rssm.obs_step(
+        mean_agent.world_model.rssm.initial(3, "cpu"), torch.zeros(3, ACTION_DIM),
+        mean_agent.world_model.encoder(mean_agent.objective.act_view(torch.as_tensor(image))))
+    torch.testing.assert_close(torch.as_tensor(mean_action), mean_agent.behavior.actor.mode(latent.feat))
+    assert (abs(mode_action) > 0.99).all()  # init std 5: the squashed density's mode is at the edge
+
+
+def test_unknown_eval_action_is_refused():
+    from dreaming_cli.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="eval_action"):
+        build_config("smoke", {"train.eval_action": "median"})

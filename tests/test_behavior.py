@@ -183,6 +183,20 @@ def test_actor_distribution_init_std_and_mode():
     assert sample.shape == (7, 2) and torch.all(sample.abs() <= 1)
 
 
+def test_sample_mode_is_the_likeliest_of_its_draws_as_in_dreamer_v1():
+    _, beh = make_behavior()
+    feat = torch.randn(5, 8)
+    torch.manual_seed(0)
+    got = beh.actor.sample_mode(feat, samples=50)
+    torch.manual_seed(0)
+    dist = beh.actor(feat)
+    draws = dist.sample((50,))
+    by_hand = torch.stack([draws[dist.log_prob(draws)[:, i].argmax(), i] for i in range(5)])
+    torch.testing.assert_close(got, by_hand)
+    # std 5: the squashed density peaks at the edges, so the mode is saturated, unlike tanh(mean)
+    assert bool((got.abs() > 0.99).all()) and not bool((beh.actor.mode(feat).abs() > 0.99).all())
+
+
 def test_actor_sees_detached_features_as_in_dreamer_v1():
     """Dreamer v1: policy(stop_gradient(feat)); the return's gradient reaches the actor only
     through the actions it emitted, never through its own inputs."""

@@ -41,13 +41,14 @@ class Agent(nn.Module):
         self, *, world_model: WorldModel, objective: Objective, behavior: Behavior,
         probe: Decoder | None, model_lr: float, actor_lr: float, value_lr: float,
         probe_lr: float, eps: float, grad_clip: float, expl_noise: float, amp: bool = False,
-        probe_every: int = 1,
+        probe_every: int = 1, eval_action: str = "mean",
     ):
         super().__init__()
         self.world_model, self.objective, self.behavior, self.probe = (
             world_model, objective, behavior, probe)
         self.grad_clip, self.expl_noise, self.amp = grad_clip, expl_noise, amp
         self.probe_every, self._updates = probe_every, 0
+        self.eval_action = eval_action
         model_params = list(world_model.parameters()) + list(objective.parameters())
         adam = lambda params, lr: torch.optim.Adam(params, lr=lr, eps=eps)  # noqa: E731
         self.optimizers = {
@@ -81,6 +82,8 @@ class Agent(nn.Module):
         if explore:
             action = self.behavior.actor(latent.feat).sample()
             action = (action + self.expl_noise * torch.randn_like(action)).clamp(-1, 1)
+        elif self.eval_action == "sample-mode":
+            action = self.behavior.actor.sample_mode(latent.feat)
         else:
             action = self.behavior.actor.mode(latent.feat)
         return action.cpu().numpy(), PolicyState(latent, action)
@@ -197,5 +200,5 @@ def build_agent(cfg: Config, *, action_dim: int, device: torch.device | str) -> 
         model_lr=opt.model_lr, actor_lr=opt.actor_lr, value_lr=opt.value_lr,
         probe_lr=opt.probe_lr, eps=opt.eps, grad_clip=opt.grad_clip,
         expl_noise=cfg.train.expl_noise, amp=cfg.train.amp,
-        probe_every=cfg.objective.probe_every)
+        probe_every=cfg.objective.probe_every, eval_action=cfg.train.eval_action)
     return agent.to(device)

@@ -194,3 +194,12 @@ class Actor(nn.Module):
     def mode(self, feat: torch.Tensor) -> torch.Tensor:
         """The deterministic action used for evaluation: tanh of the Normal's mean."""
         return torch.tanh(self._params(feat)[0])
+
+    def sample_mode(self, feat: torch.Tensor, samples: int = 100) -> torch.Tensor:
+        """Dreamer v1's evaluation action (`SampleDist.mode`): of `samples` draws, the one the
+        squashed density rates highest. Its tanh Jacobian favours draws near ±1, so while the
+        std is large this is a saturated action, not tanh(mean)."""
+        dist = self(feat)
+        draws = dist.sample((samples,))
+        best = dist.log_prob(draws).argmax(0)
+        return draws.gather(0, best[None, ..., None].expand(1, *draws.shape[1:]))[0]
