@@ -17,7 +17,7 @@ import torch
 from rich.console import Console
 from rich.table import Table
 
-METHODS = ("dreamer", "dreamer-nce", "dreaming")
+from dreaming_cli.agent.objectives import registry as objectives
 
 
 def run_update(method: str, *, batch: int, length: int, repeats: int, device: str, threads: int,
@@ -58,11 +58,12 @@ def main() -> None:
         for col in ("method", "batch", "update s", "mean s", "world model s", "behaviour s", "GFLOP", "GFLOP/s",
                     "peak RSS GB", "faults/update"):
             table.add_column(col, justify="right")
-        variants = [dict(method=m, probe=p) for m in METHODS
-                    for p in ((False, True) if m != "dreamer" else (False,))]
-        variants += [dict(method=m, amp=True) for m in METHODS] if args.amp else []
+        methods = objectives.methods()
+        variants = [dict(method=m.name, probe=p) for m in methods
+                    for p in ((False, True) if m.needs_probe else (False,))]
+        variants += [dict(method=m.name, amp=True) for m in methods] if args.amp else []
         if args.device == "cpu":  # glibc's default allocator, for comparison
-            variants += [dict(method=m, retain=False) for m in METHODS]
+            variants += [dict(method=m.name, retain=False) for m in methods]
         for batch, length in shapes:
             for variant in variants:
                 r = run_update(**variant, batch=batch, length=length, repeats=repeats,

@@ -11,8 +11,9 @@ import time
 
 import torch
 
-from dreaming_cli.agent.agent import build_agent
-from dreaming_cli.agent.world_model import Batch
+from dreaming_cli.agent.batch import Batch
+from dreaming_cli.agent.build import build_agent
+from dreaming_cli.agent.objectives import registry as objectives
 from dreaming_cli.config import build_config, parse_overrides
 from dreaming_cli.heap import retain_freed_memory
 
@@ -64,7 +65,7 @@ def time_update(
         _sync(device)
         faults_before = minor_faults()
         start = time.perf_counter()
-        agent.update(data)
+        agent.update(data, train_probe=i % cfg.objective.probe_every == 0)  # as training does
         _sync(device)
         if i >= warmup:
             totals.append(time.perf_counter() - start)
@@ -108,7 +109,7 @@ def update_flops(method: str, *, preset: str, batch: int, length: int, action_di
     agent.update(data)
     counter = FlopCounterMode(display=False)
     with counter:
-        agent.update(data)
+        agent.update(data, train_probe=1 % cfg.objective.probe_every == 0)
     return float(counter.get_total_flops())
 
 
@@ -117,7 +118,7 @@ def main() -> None:
     import json
 
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--method", default="dreaming")
+    parser.add_argument("--method", default=objectives.DEFAULT, choices=objectives.names())
     parser.add_argument("--preset", default="paper")
     parser.add_argument("--batch", type=int, default=50)
     parser.add_argument("--length", type=int, default=50)

@@ -7,14 +7,13 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import json
 import typing
 from dataclasses import dataclass, field
 from typing import Any
 
+from dreaming_cli.agent.objectives import registry as objectives
 from dreaming_cli.errors import ConfigError
 
-METHODS = ("dreaming", "dreamer", "dreamer-nce")
 AUGMENTS = ("crop", "none", "jitter", "crop+jitter")
 EVAL_ACTIONS = ("mean", "sample-mode")
 CONTRAST_DYNAMICS = ("linear", "shared")
@@ -68,8 +67,9 @@ class ModelConfig:
 
 @dataclass
 class ObjectiveConfig:
-    method: str = "dreaming"
-    """Representation objective: dreaming | dreamer | dreamer-nce."""
+    method: str = objectives.DEFAULT
+    """Representation objective: a name of the objective registry (`dreaming train --help`
+    lists them)."""
     overshoot: int = 3
     """K: overshooting distance of J_NCE_k and J_KL_k (dreaming only)."""
     kl_shift: int = 0
@@ -205,7 +205,8 @@ class Config:
 
     @property
     def crops(self) -> bool:
-        return self.objective.method == "dreaming" and "crop" in self.objective.augment
+        """The objective trains on random crops (its registry entry says when)."""
+        return objectives.get(self.objective.method).crops(self.objective)
 
     @property
     def render_size(self) -> int:
@@ -376,7 +377,8 @@ def build_config(
 def validate(cfg: Config) -> None:
     obj = cfg.objective
     checks = [
-        (obj.method in METHODS, f"Unknown method '{obj.method}'. Methods: {', '.join(METHODS)}"),
+        (obj.method in objectives.names(),
+         f"Unknown method '{obj.method}'. Methods: {', '.join(objectives.names())}"),
         (obj.augment in AUGMENTS, f"Unknown augment '{obj.augment}'. Choices: {', '.join(AUGMENTS)}"),
         (
             obj.contrast_dynamics in CONTRAST_DYNAMICS,
@@ -433,31 +435,3 @@ def from_dict(data: dict[str, Any]) -> Config:
     validate(cfg)
     return cfg
 
-
-def describe_fields() -> list[tuple[str, str, str]]:
-    """(key, default, doc) for every field, read from the attribute docstrings in this file."""
-    import ast
-    import inspect
-
-    docs: dict[tuple[str, str], str] = {}
-    tree = ast.parse(inspect.getsource(__import__(__name__, fromlist=["x"])))
-    for node in tree.body:
-        if isinstance(node, ast.ClassDef):
-            body = node.body
-            for a, b in zip(body, body[1:]):
-                if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(
-                    getattr(b, "value", None), ast.Constant
-                ):
-                    docs[(node.name, a.target.id)] = str(b.value.value)
-    rows = []
-
-    def walk(obj: Any, prefix: str) -> None:
-        for f in dataclasses.fields(obj):
-            value = getattr(obj, f.name)
-            if dataclasses.is_dataclass(value):
-                walk(value, f"{prefix}{f.name}.")
-            else:
-                rows.append((prefix + f.name, json.dumps(value), docs.get((type(obj).__name__, f.name), "")))
-
-    walk(Config(), "")
-    return rows

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from dreaming_cli.agent.world_model import Batch
+from dreaming_cli.agent.batch import Batch
 
 BATCH_SEED, LOSS_SEED, ACT_SEED, UPDATE_SEED = 0, 1, 2, 3
 
@@ -64,7 +64,6 @@ def observe(agent, cfg, *, action_dim: int) -> dict:
     actions["sample-mode"] = _actions(agent, images, explore=False)
     agent.eval_action = cfg.train.eval_action
     torch.manual_seed(UPDATE_SEED)
-    agent._updates = 0  # the probe decoder trains on this update
-    update_metrics = agent.update(batch)
+    update_metrics = agent.update(batch, train_probe=True)  # as the old code's first update
     return {"model": _floats(model_metrics), "actions": actions, "update": _floats(update_metrics),
             "parameters": _checksums(agent)}

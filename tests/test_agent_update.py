@@ -7,10 +7,11 @@ import math
 import pytest
 import torch
 
-from dreaming_cli.agent.agent import Agent, NonFiniteLossError, build_agent
+from dreaming_cli.agent.agent import Agent, NonFiniteLossError
+from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.behavior import frozen
-from dreaming_cli.agent.objectives.reconstruction import image_nll
-from dreaming_cli.agent.world_model import Batch
+from dreaming_cli.agent.build import build_agent
+from dreaming_cli.agent.objectives.terms import image_nll
 from dreaming_cli.config import build_config
 
 
@@ -154,9 +155,9 @@ def test_probe_decoder_gets_no_gradient_into_the_world_model():
     cfg, agent = make()
     assert agent.probe is not None
     batch = smoke_batch(cfg)
-    _, _, post, filtered = agent.objective.loss(agent.world_model, batch)
+    _, _, post, view = agent.objective.loss(agent.world_model, batch)
     before = snapshot(agent.world_model, agent.objective)
-    loss = image_nll(agent.probe, post.feat.detach(), filtered.detach())
+    loss = image_nll(agent.probe, post.feat.detach(), view.detach())
     agent._step("probe", loss)
     for module in (agent.world_model, agent.objective, agent.behavior):
         for p in module.parameters():
@@ -212,21 +213,19 @@ def test_act_returns_bounded_actions_and_carries_state():
     assert not torch.equal(state2.latent.deter, state.latent.deter)
 
 
-def test_probe_trains_on_every_nth_update_only():
-    cfg = build_config("smoke", {"objective.probe_every": 3})
-    agent = build_agent(cfg, action_dim=ACTION_DIM, device="cpu")
+def test_the_probe_trains_exactly_when_the_schedule_says():
+    """The loop's schedule decides (every `objective.probe_every`-th update of the run's counter,
+    test_loop.py); the agent steps the probe when told to and leaves it alone otherwise."""
+    cfg, agent = make()
     torch.manual_seed(0)
     b, length, size = 2, 5, cfg.render_size
     batch = Batch(torch.randint(0, 256, (b, length, size, size, 3), dtype=torch.uint8),
                   torch.rand(b, length, ACTION_DIM) * 2 - 1, torch.rand(b, length))
-    trained = []
-    for _ in range(6):
+    for flag in (True, False, False, True):
         before = [p.clone() for p in agent.probe.parameters()]
-        metrics = agent.update(batch)
+        metrics = agent.update(batch, train_probe=flag)
         changed = any(not torch.equal(a, p) for a, p in zip(before, agent.probe.parameters()))
-        assert changed == ("loss/probe" in metrics)
-        trained.append(changed)
-    assert trained == [True, False, False, True, False, False]
+        assert changed == flag == ("loss/probe" in metrics)
 
 
 @pytest.mark.parametrize("method", ["dreaming", "dreamer", "dreamer-nce"])

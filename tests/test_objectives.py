@@ -8,15 +8,14 @@ import pytest
 import torch
 from torch.distributions import Normal
 
-from dreaming_cli.agent.objectives import (
-    DreamingObjective, ReconstructionObjective, StateNCEObjective,
-)
+from dreaming_cli.agent.batch import Batch
+from dreaming_cli.agent.objectives.dreamer import ReconstructionObjective
+from dreaming_cli.agent.objectives.dreamer_nce import StateNCEObjective, gaussian_log_prob_matrix
 from dreaming_cli.agent.objectives.dreaming import (
-    LinearDynamics, contrastive_logits, nce_per_k, stack_anchors,
+    DreamingObjective, LinearDynamics, contrastive_logits, nce_per_k, stack_anchors,
 )
-from dreaming_cli.agent.objectives.reconstruction import image_nll
-from dreaming_cli.agent.objectives.state_nce import gaussian_log_prob_matrix
-from dreaming_cli.agent.world_model import Batch, WorldModel
+from dreaming_cli.agent.objectives.terms import image_nll
+from dreaming_cli.agent.world_model import WorldModel
 
 
 ACTION_DIM = 2
@@ -223,13 +222,13 @@ def test_dreaming_objective_zero_critic_nce_is_log_b_k_plus_one(dynamics, oversh
     with torch.no_grad():
         obj.critic.zero_()
     batch = random_batch(3, 6, 72)
-    _, metrics, post, filtered = obj.loss(wm, batch)
+    _, metrics, post, view = obj.loss(wm, batch)
     expected = math.log(3 * (overshoot + 1))
     for k in range(overshoot + 1):
         assert metrics[f"loss/nce_{k}"].item() == pytest.approx(expected, abs=1e-6)
     assert f"loss/nce_{overshoot + 1}" not in metrics
     assert set(f"loss/kl_{k}" for k in range(overshoot + 1)) <= set(metrics)
-    assert post.feat.shape == (3, 6, wm.feat_dim) and filtered.shape == (3, 6, 3, 64, 64)
+    assert post.feat.shape == (3, 6, wm.feat_dim) and view.shape == (3, 6, 3, 64, 64)
 
 
 def test_dreaming_total_loss_is_sum_of_its_terms():
@@ -252,7 +251,7 @@ def test_dreaming_predictions_shared_are_the_rssm_rollouts():
                             action_dim=ACTION_DIM, image_size=64, overshoot=2,
                             contrast_dynamics="shared")
     assert obj.dynamics is None
-    from dreaming_cli.agent.world_model import latent_overshooting
+    from dreaming_cli.agent.objectives.terms import latent_overshooting
     batch = random_batch(2, 5, 64)
     embed = wm.encoder(obj.act_view(batch.image))
     post, _ = wm.rssm.observe(embed, batch.action)
@@ -266,7 +265,7 @@ def test_dreaming_predictions_shared_are_the_rssm_rollouts():
 def test_kl_shift_one_uses_the_papers_distances():
     """kl_shift=1: J_KL_k is the KL of the (k+1)-step prediction (paper eq. 3), k = 1..K."""
     from dreaming_cli.agent.rssm import gaussian_kl
-    from dreaming_cli.agent.world_model import latent_overshooting
+    from dreaming_cli.agent.objectives.terms import latent_overshooting
 
     wm = tiny_world_model()
     batch = random_batch(2, 6, 64)
@@ -337,7 +336,7 @@ def test_state_nce_equals_cross_entropy_of_log_q_over_the_batch():
     embed = wm.encoder(obj.filter_view(batch.image))
     post, _ = wm.rssm.observe(embed, batch.action)
     loss, m = obj.representation_loss(world_model=wm, batch=batch, embed=embed, post=post,
-                                      filtered=None)
+                                      view=None)
     z = post.feat.reshape(6, -1).double()
     mean, raw = obj.state_model(embed.reshape(6, -1)).double().chunk(2, -1)
     std = torch.nn.functional.softplus(raw) + 0.5
@@ -376,10 +375,10 @@ def test_dreaming_nce_reproduced_by_hand_from_two_independent_views():
     calls = []
     wm.encoder.register_forward_hook(lambda mod, args, out: calls.append((args[0], out)))
     batch = random_batch(B, L, 72, seed=3)
-    _, metrics, post, filtered = obj.loss(wm, batch)
+    _, metrics, post, view = obj.loss(wm, batch)
     assert len(calls) == 2
     (view_a, embed_a), (view_b, e) = calls
-    assert torch.equal(view_a, filtered)
+    assert torch.equal(view_a, view)
     assert not torch.equal(view_a, view_b)  # independent crops
     for view in (view_a, view_b):  # each an exact 64×64 window of the stored 72×72 frames
         for b in range(B):

@@ -7,7 +7,7 @@ import torch
 from torch.distributions import Normal, kl_divergence
 
 from dreaming_cli.agent.rssm import RSSM, State, gaussian_kl
-from dreaming_cli.agent.world_model import free_nats_kl, latent_overshooting, overshooting_kls
+from dreaming_cli.agent.objectives.terms import free_nats_kl, latent_overshooting, overshooting_kls
 
 
 A, E, S, D, H = 2, 6, 3, 5, 8

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from dreaming_cli.config import METHODS, build_config
+from dreaming_cli.agent.objectives import registry as objectives
+from dreaming_cli.config import build_config
 from dreaming_cli.training.checkpoint import load_checkpoint
 from dreaming_cli.training.metrics import read_metrics
 from dreaming_cli.training.restore import restore_agent
@@ -27,7 +28,7 @@ def dreaming(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess
 def smoke_runs(tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("runs")
     runs = {}
-    for method in METHODS:
+    for method in objectives.names():
         run = root / method
         done = dreaming("train", "cartpole-balance", "--preset", "smoke", "--method", method,
                         "--logdir", str(run))
@@ -36,7 +37,7 @@ def smoke_runs(tmp_path_factory) -> dict[str, Path]:
     return runs
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", objectives.names())
 def test_smoke_training_writes_the_run_directory(smoke_runs, method):
     run = RunDir(smoke_runs[method])
     config = json.loads(run.config.read_text())
@@ -58,7 +59,7 @@ def test_smoke_training_writes_the_run_directory(smoke_runs, method):
     assert rows[-1]["final"] == 1.0 and len(rows[-1]["eval/returns"]) == 1
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", objectives.names())
 def test_eval_scores_a_checkpoint_reproducibly(smoke_runs, method, tmp_path):
     ckpt = smoke_runs[method] / "checkpoints" / "latest.pt"
     outs = []
@@ -72,7 +73,7 @@ def test_eval_scores_a_checkpoint_reproducibly(smoke_runs, method, tmp_path):
     assert outs[0]["std"] == pytest.approx(np.std(outs[0]["returns"]))
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", objectives.names())
 def test_save_load_act_round_trip_gives_identical_actions(method, tmp_path):
     cfg = build_config("smoke", {"objective.method": method, "train.steps": 200})
     trainer = Trainer(cfg, RunDir(tmp_path))

@@ -12,16 +12,17 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from dreaming_cli.agent.agent import build_agent
-from dreaming_cli.agent.objectives.reconstruction import image_nll
-from dreaming_cli.agent.world_model import Batch
+from dreaming_cli.agent.batch import Batch
+from dreaming_cli.agent.build import build_agent
+from dreaming_cli.agent.objectives import registry as objectives
+from dreaming_cli.agent.objectives.terms import image_nll
 from dreaming_cli.cli import main
 from dreaming_cli.config import build_config
 from dreaming_cli.training.checkpoint import load_checkpoint
 from dreaming_cli.video import font, frames
 from dreaming_cli.video.openloop import predict
 
-METHODS = ("dreaming", "dreamer", "dreamer-nce")
+METHODS = objectives.names()
 SMOKE_STEPS = 200
 """Env steps of a fixture run: 2 episodes of 50 agent steps, one training phase, one checkpoint."""
 FRAMES_PER_EPISODE = 51  # a smoke episode: 100 env steps at action repeat 2, plus the reset frame
@@ -76,8 +77,8 @@ def test_the_probe_loss_trains_the_probe_and_nothing_else(method):
     b, length, s = cfg.train.batch_size, cfg.train.seq_len, cfg.render_size
     batch = Batch(image=torch.randint(0, 256, (b, length, s, s, 3), dtype=torch.uint8),
                   action=torch.rand(b, length, 2) * 2 - 1, reward=torch.randn(b, length))
-    _, _, post, filtered = agent.objective.loss(agent.world_model, batch)  # as Agent.update does
-    image_nll(agent.probe, post.feat.detach(), filtered.detach()).backward()
+    _, _, post, view = agent.objective.loss(agent.world_model, batch)  # as Agent.update does
+    image_nll(agent.probe, post.feat.detach(), view.detach()).backward()
     for name, param in [*agent.world_model.named_parameters(), *agent.objective.named_parameters()]:
         assert param.grad is None, name
     grads = [p.grad for p in agent.probe.parameters()]

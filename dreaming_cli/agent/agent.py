@@ -12,15 +12,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.behavior import Behavior, frozen
 from dreaming_cli.agent.networks import Decoder
-from dreaming_cli.agent.objectives import (
-    DreamingObjective, Objective, ReconstructionObjective, StateNCEObjective,
-)
-from dreaming_cli.agent.objectives.reconstruction import image_nll
-from dreaming_cli.agent.rssm import State, compile_steps
-from dreaming_cli.agent.world_model import Batch, WorldModel
-from dreaming_cli.config import Config
+from dreaming_cli.agent.objectives.base import Objective
+from dreaming_cli.agent.objectives.terms import image_nll
+from dreaming_cli.agent.rssm import State
+from dreaming_cli.agent.world_model import WorldModel
 
 
 class NonFiniteLossError(RuntimeError):
@@ -41,13 +39,12 @@ class Agent(nn.Module):
         self, *, world_model: WorldModel, objective: Objective, behavior: Behavior,
         probe: Decoder | None, model_lr: float, actor_lr: float, value_lr: float,
         probe_lr: float, eps: float, grad_clip: float, expl_noise: float, amp: bool = False,
-        probe_every: int = 1, eval_action: str = "mean",
+        eval_action: str = "mean",
     ):
         super().__init__()
         self.world_model, self.objective, self.behavior, self.probe = (
             world_model, objective, behavior, probe)
         self.grad_clip, self.expl_noise, self.amp = grad_clip, expl_noise, amp
-        self.probe_every, self._updates = probe_every, 0
         self.eval_action = eval_action
         model_params = list(world_model.parameters()) + list(objective.parameters())
         adam = lambda params, lr: torch.optim.Adam(params, lr=lr, eps=eps)  # noqa: E731
@@ -114,16 +111,19 @@ class Agent(nn.Module):
         if not bool(finite.all()):
             raise NonFiniteLossError([k for k, ok in zip(metrics, finite.tolist()) if not ok])
 
-    def update(self, batch: Batch, *, train_actor: bool = True) -> dict[str, torch.Tensor]:
-        """One step of every part; with `train_actor=False` (the actor warm-up) the actor is
-        left as it is and imagination runs without a graph, but the value still learns."""
+    def update(
+        self, batch: Batch, *, train_actor: bool = True, train_probe: bool = True,
+    ) -> dict[str, torch.Tensor]:
+        """One step of every part. The caller's schedule says which: with `train_actor=False`
+        (the actor warm-up) the actor is left as it is and imagination runs without a graph,
+        but the value still learns; with `train_probe=False` the probe decoder is left out."""
         with self._autocast():
-            model_loss, metrics, post, filtered = self.objective.loss(self.world_model, batch)
+            model_loss, metrics, post, view = self.objective.loss(self.world_model, batch)
         self._check_finite(metrics)
         metrics["grad/model"] = self._step("model", model_loss)
-        if self.probe is not None and self._updates % self.probe_every == 0:
+        if self.probe is not None and train_probe:
             with self._autocast():
-                probe_loss = image_nll(self.probe, post.feat.detach(), filtered.detach())
+                probe_loss = image_nll(self.probe, post.feat.detach(), view.detach())
             metrics["loss/probe"] = probe_loss.detach()
             metrics["grad/probe"] = self._step("probe", probe_loss)
         start = post.detach().map(lambda x: x.reshape(-1, x.shape[-1]))
@@ -138,7 +138,6 @@ class Agent(nn.Module):
         if train_actor:
             metrics["grad/actor"] = self._step("actor", actor_loss)
         metrics["grad/value"] = self._step("value", value_loss)
-        self._updates += 1
         metrics.update({
             "loss/actor": actor_loss, "loss/value": value_loss,
             "imagine/return": returns.mean(), "imagine/action_std": self._action_std(feat),
@@ -158,47 +157,3 @@ class Agent(nn.Module):
         for name, opt in self.optimizers.items():
             opt.load_state_dict(state[name])
 
-
-def build_objective(cfg: Config, *, world_model: WorldModel, action_dim: int) -> Objective:
-    o, m = cfg.objective, cfg.model
-    common = dict(image_size=m.image_size, free_nats=o.free_nats, kl_scale=o.kl_scale,
-                  reward_scale=o.reward_scale)
-    if o.method == "dreaming":
-        return DreamingObjective(
-            feat_dim=world_model.feat_dim, embed_dim=world_model.encoder.out_dim,
-            action_dim=action_dim, overshoot=o.overshoot, contrast_dynamics=o.contrast_dynamics,
-            augment=o.augment, per_frame_crop=o.per_frame_crop, kl_shift=o.kl_shift,
-            jitter_strength=o.jitter_strength, nce_scale=o.nce_scale, **common)
-    if o.method == "dreamer":
-        return ReconstructionObjective(feat_dim=world_model.feat_dim, cnn_depth=m.cnn_depth,
-                                       image_scale=o.image_scale, **common)
-    return StateNCEObjective(feat_dim=world_model.feat_dim, embed_dim=world_model.encoder.out_dim,
-                             hidden=m.hidden, min_std=m.min_std, nce_scale=o.nce_scale, **common)
-
-
-def build_agent(cfg: Config, *, action_dim: int, device: torch.device | str) -> Agent:
-    """Fills every module's keyword arguments from the config, once."""
-    m, b, opt = cfg.model, cfg.behavior, cfg.optim
-    world_model = WorldModel(
-        action_dim=action_dim, cnn_depth=m.cnn_depth, stoch=m.stoch, deter=m.deter,
-        hidden=m.hidden, min_std=m.min_std, reward_units=m.reward_units,
-        reward_layers=m.reward_layers)
-    if cfg.train.compile:
-        compile_steps(world_model.rssm)
-    objective = build_objective(cfg, world_model=world_model, action_dim=action_dim)
-    behavior = Behavior(
-        feat_dim=world_model.feat_dim, action_dim=action_dim, actor_units=m.actor_units,
-        actor_layers=m.actor_layers, value_units=m.value_units, value_layers=m.value_layers,
-        actor_init_std=m.actor_init_std, actor_min_std=m.actor_min_std,
-        actor_mean_scale=m.actor_mean_scale, horizon=b.horizon, discount=b.discount,
-        lambda_=b.lambda_, actor_entropy=b.actor_entropy, return_norm=b.return_norm,
-        return_norm_decay=b.return_norm_decay)
-    has_probe = cfg.objective.probe_decoder and cfg.objective.method != "dreamer"
-    probe = Decoder(feat_dim=world_model.feat_dim, depth=m.cnn_depth) if has_probe else None
-    agent = Agent(
-        world_model=world_model, objective=objective, behavior=behavior, probe=probe,
-        model_lr=opt.model_lr, actor_lr=opt.actor_lr, value_lr=opt.value_lr,
-        probe_lr=opt.probe_lr, eps=opt.eps, grad_clip=opt.grad_clip,
-        expl_noise=cfg.train.expl_noise, amp=cfg.train.amp,
-        probe_every=cfg.objective.probe_every, eval_action=cfg.train.eval_action)
-    return agent.to(device)

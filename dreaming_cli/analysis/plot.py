@@ -126,17 +126,19 @@ def learning_curves(records: Sequence[RunRecord], *, band: str = "std",
 
 
 def _colours(columns: Sequence[Column]) -> dict[Column, str]:
-    """Each method's own column a fixed colour (Dreaming blue, Dreamer orange, Dreamer w/ J_NCE
-    green), so figures compare; the variants take the rest of tab10 in column order."""
+    """Each method's own column a fixed colour by its place in the objective registry (Dreaming
+    blue, Dreamer orange, Dreamer w/ J_NCE green, a method registered after them the next), so
+    figures compare; the variants take the rest of tab10 in column order."""
     fixed = ["tab:blue", "tab:orange", "tab:green"]
     rest = ["tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray"]
+    by_rank = fixed + rest
     colours, variants = {}, 0
     for column in columns:
         if column.variant:
             colours[column] = rest[variants % len(rest)]
             variants += 1
         else:
-            colours[column] = fixed[column.method_rank]
+            colours[column] = by_rank[column.method_rank % len(by_rank)]
     return colours
 
 

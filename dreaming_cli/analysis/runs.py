@@ -21,13 +21,11 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from dreaming_cli.config import METHODS, Config, flatten, to_dict
+from dreaming_cli.agent.objectives import registry as objectives
+from dreaming_cli.config import Config, flatten, to_dict
 from dreaming_cli.errors import UserError
 from dreaming_cli.training.metrics import METRICS_FILE, read_metrics
 from dreaming_cli.training.run_dir import RunDir
-
-METHOD_NAMES = {"dreaming": "Dreaming", "dreamer": "Dreamer w/ J_likelihood", "dreamer-nce": "Dreamer w/ J_NCE"}
-"""The paper's column names (Table I)."""
 
 ABLATION_KEYS = ("objective.contrast_dynamics", "objective.augment", "objective.overshoot")
 """Tables II–IV: labelled whenever they differ from the defaults."""
@@ -39,16 +37,6 @@ IGNORED_KEYS = frozenset({
 })
 """Not part of the experiment: where, how long (each row reports its own step), how it is
 evaluated and logged. The probe decoder sends no gradient into the model."""
-
-_DREAMING_ONLY = {"dreaming"}
-RELEVANT_TO: dict[str, set[str]] = {
-    "objective.overshoot": _DREAMING_ONLY, "objective.kl_shift": _DREAMING_ONLY,
-    "objective.contrast_dynamics": _DREAMING_ONLY, "objective.augment": _DREAMING_ONLY,
-    "objective.crop_pad": _DREAMING_ONLY, "objective.per_frame_crop": _DREAMING_ONLY,
-    "objective.jitter_strength": _DREAMING_ONLY, "objective.image_scale": {"dreamer"},
-    "objective.nce_scale": {"dreaming", "dreamer-nce"},
-}
-"""Keys that only some methods read; a value of another method's key labels nothing."""
 
 _SKIP_DIRS = {"episodes", "checkpoints", "tensorboard", "videos", "__pycache__"}
 
@@ -71,7 +59,7 @@ class Column:
 
     @property
     def method(self) -> str:
-        return METHODS[self.method_rank]
+        return objectives.names()[self.method_rank]
 
     @property
     def sort_key(self) -> tuple:
@@ -95,7 +83,7 @@ class Column:
         parts = self.parts
         if len(parts) > 3:
             parts = parts[:3] + [f"+{len(parts) - 3} more"]
-        name = METHOD_NAMES[self.method]
+        name = objectives.get(self.method).label
         return f"{name} ({', '.join(parts)})" if parts else name
 
     @property
@@ -195,7 +183,7 @@ def read_run(path: Path) -> RunRecord:
         task, method, seed = str(flat["task"]), str(flat["objective.method"]), int(flat["seed"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise UserError(f"{run.config} is not a dreaming run config ({type(exc).__name__}: {exc})") from None
-    if method not in METHODS:
+    if method not in objectives.names():
         raise UserError(f"{run.config}: unknown method {method!r}")
     rows = []
     if run.metrics.exists():
@@ -208,7 +196,7 @@ def read_run(path: Path) -> RunRecord:
     return RunRecord(
         path=run.root, task=task, method=method, seed=seed, config=flat, evals=evals,
         prefill_returns=prefill_returns, last_step=max((r["step"] for r in rows), default=0),
-        finished=any(r.get("final") for r in rows), column=Column(METHODS.index(method)),
+        finished=any(r.get("final") for r in rows), column=Column(objectives.names().index(method)),
     )
 
 
@@ -267,8 +255,9 @@ def label_runs(records: list[RunRecord]) -> list[RunRecord]:
     defaults = flatten(to_dict(Config()))
 
     def relevant(record: RunRecord, key: str) -> bool:
-        return (key not in IGNORED_KEYS and key != "objective.method"  # the method is the column
-                and record.method in RELEVANT_TO.get(key, set(METHODS)))
+        """The method is the column; a value of a key that another method reads labels nothing."""
+        return (key not in IGNORED_KEYS and key != "objective.method"
+                and record.method in objectives.relevant_to(key))
 
     def value(record: RunRecord, key: str) -> str:
         return json.dumps(record.config.get(key, defaults.get(key)), sort_keys=True)
@@ -289,6 +278,6 @@ def label_runs(records: list[RunRecord]) -> list[RunRecord]:
             (key, record.config.get(key, defaults.get(key))) for key in order
             if key in reference and relevant(record, key) and value(record, key) != reference[key]
         )
-        column = Column(METHODS.index(record.method), variant)
+        column = Column(objectives.names().index(record.method), variant)
         labelled.append(dataclasses.replace(record, column=column))
     return labelled

@@ -13,15 +13,12 @@ import io
 import math
 from collections.abc import Sequence
 
+from dreaming_cli.agent.objectives import registry as objectives
 from dreaming_cli.analysis.runs import Column, Episodes, RunRecord
 from dreaming_cli.envs.registry import paper_task_names
 
 MISSING = "—"
 FORMATS = ("md", "csv", "latex")
-_LATEX_METHOD_NAMES = {
-    "dreaming": "Dreaming", "dreamer": r"Dreamer w/ $\mathcal{J}^{\mathrm{likelihood}}$",
-    "dreamer-nce": r"Dreamer w/ $\mathcal{J}^{\mathrm{NCE}}$",
-}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -210,7 +207,7 @@ def latex_escape(text: str) -> str:
 
 
 def _latex_label(column: Column) -> str:
-    name = _LATEX_METHOD_NAMES[column.method]
+    name = objectives.get(column.method).latex_label
     return f"{name} ({latex_escape(column.variant_text)})" if column.variant else name
 
 

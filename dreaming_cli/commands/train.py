@@ -6,8 +6,9 @@ from pathlib import Path
 
 import click
 
+from dreaming_cli.agent.objectives import registry as objectives
 from dreaming_cli.config import (
-    METHODS, PRESETS, Config, build_config, flatten, from_dict, parse_overrides, to_dict,
+    PRESETS, Config, build_config, flatten, from_dict, parse_overrides, to_dict,
 )
 from dreaming_cli.errors import ConfigError, UserError
 from dreaming_cli.training.run_dir import RunDir, default_run_dir
@@ -29,7 +30,7 @@ def _check_same_run(saved: dict, new: dict, run_root: Path) -> None:
 
 @click.command()
 @click.argument("task")
-@click.option("--method", type=click.Choice(METHODS), default=None, help="Representation objective (default: dreaming).")
+@click.option("--method", type=click.Choice(objectives.names()), default=None, help=f"Representation objective (default: {objectives.DEFAULT}).")
 @click.option("--steps", type=int, default=None, help="Total env steps (action repeat included).")
 @click.option("--seed", type=int, default=None, help="Seed of env, networks and replay sampling.")
 @click.option("--preset", type=click.Choice(list(PRESETS)), default="paper", show_default=True, help="Named config preset.")

@@ -36,7 +36,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from dreaming_cli.config import METHODS, PRESETS, build_config
+from dreaming_cli.agent.objectives import registry as objectives
+from dreaming_cli.config import PRESETS, build_config
 from dreaming_cli.errors import ConfigError, UserError
 from dreaming_cli.training.run_dir import default_run_dir
 
@@ -127,7 +128,7 @@ def load_sweep(path: Path, root: Path) -> Sweep:
         if name and not _NAME_RE.match(name):
             raise UserError(f"{vwhere}: 'name' must be a short name for the run directory (letters, digits, "
                             f"'_.+=-'), got {name!r}")
-        method = _method(_get(variant, "method", str, vwhere, "dreaming"), vwhere)
+        method = _method(_get(variant, "method", str, vwhere, objectives.DEFAULT), vwhere)
         overrides = {ABLATION_OPTIONS[k]: variant[k] for k in ABLATION_OPTIONS if k in variant}
         overrides.update(_overrides(_table(variant, "set", vwhere), vwhere))
         if overrides and not name:
@@ -261,6 +262,6 @@ def _task(name: str, where: str) -> str:
 
 
 def _method(name: str, where: str) -> str:
-    if name not in METHODS:
-        raise UserError(f"{where}: unknown method {name!r}; methods: {', '.join(METHODS)}")
+    if name not in objectives.names():
+        raise UserError(f"{where}: unknown method {name!r}; methods: {', '.join(objectives.names())}")
     return name

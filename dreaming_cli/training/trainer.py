@@ -16,8 +16,9 @@ import numpy as np
 import torch
 
 from dreaming_cli import fileio
-from dreaming_cli.agent.agent import Agent, NonFiniteLossError, build_agent
-from dreaming_cli.agent.world_model import Batch
+from dreaming_cli.agent.agent import Agent, NonFiniteLossError
+from dreaming_cli.agent.batch import Batch
+from dreaming_cli.agent.build import build_agent
 from dreaming_cli.config import Config, to_dict
 from dreaming_cli.envs.factory import make_env
 from dreaming_cli.errors import UserError
@@ -236,8 +237,10 @@ class Trainer:
         for _ in range(updates):
             data = self.replay.sample(t.batch_size, t.seq_len, self.rng)
             try:
-                metrics = self.agent.update(Batch.from_numpy(data, self.device),
-                                            train_actor=self.counters.updates >= t.actor_warmup)
+                index = self.counters.updates  # the checkpointed count: a resume keeps the phase
+                metrics = self.agent.update(
+                    Batch.from_numpy(data, self.device), train_actor=index >= t.actor_warmup,
+                    train_probe=index % self.cfg.objective.probe_every == 0)
             except NonFiniteLossError as exc:
                 raise TrainingDiverged(
                     f"Training diverged at env step {self.counters.step}: {exc}. The last good "

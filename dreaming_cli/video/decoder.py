@@ -1,8 +1,8 @@
-"""Which decoder draws the model's frames in an open-loop video (SPEC §6).
+"""Which decoder draws the model's frames in an open-loop video (docs/method.md §6).
 
-`dreamer`: the model's own decoder. `dreaming`, `dreamer-nce`: the probe decoder trained beside
-the model on detached features; a checkpoint without one gets a probe fitted on the run's replay
-(`probe_fit`), saved beside it and reused next time.
+An objective with an image decoder of its own (`dreamer`): that decoder. The others: the probe
+decoder trained beside the model on detached features; a checkpoint without one gets a probe
+fitted on the run's replay (`probe_fit`), saved beside it and reused next time.
 """
 from __future__ import annotations
 
@@ -42,8 +42,8 @@ def choose_decoder(
     restored: Restored, *, replay: Callable[[], Replay], probe_steps: int, seed: int, console: Console,
 ) -> ChosenDecoder:
     agent, cfg = restored.agent, restored.cfg
-    if cfg.objective.method == "dreamer":
-        return ChosenDecoder(agent.objective.decoder, "the model's own decoder (dreamer)")
+    if agent.objective.has_decoder:
+        return ChosenDecoder(agent.objective.decoder, f"the model's own decoder ({cfg.objective.method})")
     if agent.probe is not None:
         return ChosenDecoder(agent.probe, "the probe decoder trained beside the model")
     step = int(restored.checkpoint["counters"]["step"])

@@ -17,9 +17,10 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from torch import nn
 
 from dreaming_cli.agent.networks import Decoder
+from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.objectives.base import Objective
-from dreaming_cli.agent.objectives.reconstruction import image_nll
-from dreaming_cli.agent.world_model import Batch, WorldModel
+from dreaming_cli.agent.objectives.terms import image_nll
+from dreaming_cli.agent.world_model import WorldModel
 from dreaming_cli.errors import CheckpointError
 from dreaming_cli.replay import Replay
 from dreaming_cli.training.checkpoint import load_checkpoint, save_checkpoint

@@ -1,9 +1,3 @@
-"""Representation objectives, one module each; `build_objective` picks one by method name."""
-from __future__ import annotations
-
-from dreaming_cli.agent.objectives.base import Objective
-from dreaming_cli.agent.objectives.dreaming import DreamingObjective
-from dreaming_cli.agent.objectives.reconstruction import ReconstructionObjective
-from dreaming_cli.agent.objectives.state_nce import StateNCEObjective
-
-__all__ = ["Objective", "DreamingObjective", "ReconstructionObjective", "StateNCEObjective"]
+"""Representation objectives, one module each, named after its `--method`: `dreaming`,
+`dreamer` (reconstruction), `dreamer_nce` (state-model NCE); `base` is their contract, `terms`
+the loss terms they share, `registry` what the rest of the code knows of them."""

@@ -1,4 +1,4 @@
-"""Dreaming's objective, SPEC §3 / paper eq. (8): Σ_{k=0..K} (J_NCE_k + J_KL_k).
+"""The `dreaming` objective, docs/method.md §3 / paper eq. (8): Σ_{k=0..K} (J_NCE_k + J_KL_k).
 
 Two independent preprocessors: A feeds the RSSM filter, B the contrastive targets e = CNN(x).
 From every posterior z_t an independent linear model (or, as an ablation, the RSSM's own prior)
@@ -6,15 +6,22 @@ predicts z'_{t,k}; a bilinear critic z'ᵀ W e scores it against all B·(K+1) ta
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 from torch import nn
 from torch.nn import functional as F
 
 from dreaming_cli.agent.augment import center_crop, color_jitter, random_crop
+from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.networks import preprocess
 from dreaming_cli.agent.objectives.base import Objective
+from dreaming_cli.agent.objectives.terms import latent_overshooting, overshooting_kls
 from dreaming_cli.agent.rssm import State
-from dreaming_cli.agent.world_model import Batch, WorldModel, latent_overshooting, overshooting_kls
+from dreaming_cli.agent.world_model import WorldModel
+
+if TYPE_CHECKING:
+    from dreaming_cli.config import Config
 
 
 class LinearDynamics(nn.Module):
@@ -78,6 +85,15 @@ class DreamingObjective(Objective):
         nn.init.xavier_uniform_(self.critic)
         self.dynamics = LinearDynamics(feat_dim, action_dim) if contrast_dynamics == "linear" else None
 
+    @classmethod
+    def from_config(cls, cfg: Config, *, world_model: WorldModel, action_dim: int) -> "DreamingObjective":
+        o = cfg.objective
+        return cls(
+            feat_dim=world_model.feat_dim, embed_dim=world_model.encoder.out_dim,
+            action_dim=action_dim, overshoot=o.overshoot, contrast_dynamics=o.contrast_dynamics,
+            augment=o.augment, per_frame_crop=o.per_frame_crop, kl_shift=o.kl_shift,
+            jitter_strength=o.jitter_strength, nce_scale=o.nce_scale, **cls.common_kwargs(cfg))
+
     def _view(self, images: torch.Tensor) -> torch.Tensor:
         """One preprocessor: its own random crop (and jitter); independent on every call."""
         if self.crop:
@@ -102,7 +118,7 @@ class DreamingObjective(Objective):
 
     def representation_loss(
         self, *, world_model: WorldModel, batch: Batch, embed: torch.Tensor, post: State,
-        filtered: torch.Tensor,
+        view: torch.Tensor,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         K, length = self.overshoot, batch.image.shape[1]
         shift = self.kl_shift

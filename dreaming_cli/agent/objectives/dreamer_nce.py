@@ -1,19 +1,24 @@
-"""Dreamer's contrastive objective, eq. (5): J_NCE with a state model q(z | e), plus J_KL.
+"""The `dreamer-nce` objective, Dreamer's contrastive one, paper eq. (5): J_NCE with a state model q(z | e), plus J_KL.
 
 logit[i, j] = log q(z_i | e_j) over all B·L embeddings of the batch; positives on the diagonal.
-No augmentation, no overshooting: the paper's `Dreamer w/ J_NCE` column.
+No augmentation, no overshooting: the paper's `Dreamer w/ J_NCE` column (docs/method.md §3.9).
 """
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 from torch.nn import functional as F
 
+from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.networks import mlp
 from dreaming_cli.agent.objectives.base import Objective
 from dreaming_cli.agent.rssm import State
-from dreaming_cli.agent.world_model import Batch, WorldModel
+from dreaming_cli.agent.world_model import WorldModel
+
+if TYPE_CHECKING:
+    from dreaming_cli.config import Config
 
 
 def gaussian_log_prob_matrix(z: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
@@ -36,9 +41,16 @@ class StateNCEObjective(Objective):
         self.min_std = min_std
         self.nce_scale = nce_scale
 
+    @classmethod
+    def from_config(cls, cfg: Config, *, world_model: WorldModel, action_dim: int) -> "StateNCEObjective":
+        m = cfg.model
+        return cls(feat_dim=world_model.feat_dim, embed_dim=world_model.encoder.out_dim,
+                   hidden=m.hidden, min_std=m.min_std, nce_scale=cfg.objective.nce_scale,
+                   **cls.common_kwargs(cfg))
+
     def representation_loss(
         self, *, world_model: WorldModel, batch: Batch, embed: torch.Tensor, post: State,
-        filtered: torch.Tensor,
+        view: torch.Tensor,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         z = post.feat.reshape(-1, post.feat.shape[-1])
         mean, std = self.state_model(embed.reshape(-1, embed.shape[-1])).chunk(2, -1)
