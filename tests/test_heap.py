@@ -84,15 +84,20 @@ def test_the_replay_lives_in_its_own_maps_so_it_grows_by_mremap():
         assert regions == {"replay": "mapped", "other": other}, setting
 
 
-def test_trainer_applies_it_on_the_cpu_only_when_configured(monkeypatch, tmp_path):
+def test_training_applies_it_on_the_cpu_only_when_configured(monkeypatch, tmp_path):
+    import torch
+
+    from dreaming_cli import device as device_module
+    from dreaming_cli.commands.train import built_trainer
     from dreaming_cli.config import build_config
-    from dreaming_cli.training import trainer as trainer_module
     from dreaming_cli.training.run_dir import RunDir
 
     calls = []
-    monkeypatch.setattr(trainer_module, "retain_freed_memory", lambda: calls.append(1) or True)
+    monkeypatch.setattr(device_module, "retain_freed_memory", lambda: calls.append(1) or True)
     for flag, expected in ((True, 1), (False, 0)):
         calls.clear()
         cfg = build_config("smoke", {"device": "cpu", "train.retain_freed_memory": flag})
-        trainer_module.Trainer(cfg, RunDir(tmp_path / f"run-{flag}"))
-        assert len(calls) == expected
+        with built_trainer(cfg, RunDir(tmp_path / f"run-{flag}")):
+            assert len(calls) == expected
+    device_module.configure_process(torch.device("cuda"), threads=0, keep_freed_memory=True)
+    assert not calls  # never for CUDA

@@ -16,7 +16,7 @@ from dreaming_cli.training.checkpoint import load_checkpoint
 from dreaming_cli.training.metrics import read_metrics
 from dreaming_cli.training.restore import restore_agent
 from dreaming_cli.training.run_dir import RunDir
-from dreaming_cli.training.trainer import Trainer
+from dreaming_cli.commands.train import built_trainer
 
 
 def dreaming(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
@@ -76,8 +76,8 @@ def test_eval_scores_a_checkpoint_reproducibly(smoke_runs, method, tmp_path):
 @pytest.mark.parametrize("method", objectives.names())
 def test_save_load_act_round_trip_gives_identical_actions(method, tmp_path):
     cfg = build_config("smoke", {"objective.method": method, "train.steps": 200})
-    trainer = Trainer(cfg, RunDir(tmp_path))
-    trainer.run_training()  # real episodes, real updates, a final checkpoint
+    with built_trainer(cfg, RunDir(tmp_path)) as trainer:
+        trainer.run_training()  # real episodes, real updates, a final checkpoint
     restored = restore_agent(trainer.checkpoints.latest(), device=torch.device("cpu"))
     original = trainer.agent.eval()
     for (name, a), (_, b) in zip(original.state_dict().items(), restored.agent.state_dict().items()):
@@ -100,6 +100,7 @@ def test_pretrain_replaces_the_first_training_phase_as_in_dreamer_v1(tmp_path):
     first phase's `train_steps`, then `train_steps` per phase."""
     # smoke: prefill 200, train every 100 env steps for 2 updates; phases at 200, 300 and 400
     cfg = build_config("smoke", {"train.pretrain": 5})
-    Trainer(cfg, RunDir(tmp_path)).run_training()
+    with built_trainer(cfg, RunDir(tmp_path)) as trainer:
+        trainer.run_training()
     final = load_checkpoint(tmp_path / "checkpoints" / "latest.pt")
     assert final["counters"]["updates"] == 5 + 2 * 2

@@ -25,7 +25,7 @@ from dreaming_cli.agent.objectives import registry as objectives
 from dreaming_cli.config import Config, flatten, to_dict
 from dreaming_cli.errors import UserError
 from dreaming_cli.training.metrics import METRICS_FILE, read_metrics
-from dreaming_cli.training.run_dir import RunDir
+from dreaming_cli.training.run_dir import CONFIG_FILE, RunDir
 
 ABLATION_KEYS = ("objective.contrast_dynamics", "objective.augment", "objective.overshoot")
 """Tables II–IV: labelled whenever they differ from the defaults."""
@@ -220,7 +220,7 @@ def find_run_dirs(path: Path) -> list[Path]:
         raise UserError(f"{path} is not a directory (pass run directories or folders holding them)")
     found = []
     for root, dirs, files in os.walk(path):
-        if "config.json" in files and METRICS_FILE in files:
+        if CONFIG_FILE in files and METRICS_FILE in files:
             found.append(Path(root))
             dirs.clear()  # runs do not nest; do not walk the episodes
             continue
@@ -236,7 +236,7 @@ def load_runs(paths: Iterable[Path]) -> tuple[list[RunRecord], list[str]]:
     for path in paths:
         dirs = find_run_dirs(Path(path))
         if not dirs:
-            raise UserError(f"No run directories (config.json + {METRICS_FILE}) in {path}")
+            raise UserError(f"No run directories ({CONFIG_FILE} + {METRICS_FILE}) in {path}")
         for run_dir in dirs:
             if run_dir.resolve() in seen:
                 continue

@@ -30,8 +30,10 @@ def eval_command(checkpoint, episodes, seed, json_path, device):
     from rich.table import Table
 
     from dreaming_cli import fileio
+    from dreaming_cli.device import resolve_device
+    from dreaming_cli.envs.from_config import env_from_config
+    from dreaming_cli.training.episode import evaluate
     from dreaming_cli.training.restore import restore_agent
-    from dreaming_cli.training.trainer import env_from_config, evaluate, resolve_device
 
     torch.manual_seed(seed)
     restored = restore_agent(checkpoint, device=resolve_device(device))

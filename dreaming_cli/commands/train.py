@@ -1,8 +1,12 @@
-"""`dreaming train TASK`: build the config, check the run directory, run (or resume) training."""
+"""`dreaming train TASK`: build the config, check the run directory, build the run's parts and
+hand them to the training loop, which runs (or resumes) it."""
 from __future__ import annotations
 
+import contextlib
 import json
+from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
@@ -12,6 +16,9 @@ from dreaming_cli.config import (
 )
 from dreaming_cli.errors import ConfigError, UserError
 from dreaming_cli.training.run_dir import RunDir, default_run_dir
+
+if TYPE_CHECKING:
+    from dreaming_cli.training.trainer import Trainer
 
 
 MAY_CHANGE_ON_RESUME = ("train.steps", "device")
@@ -55,7 +62,7 @@ def train(task, method, steps, seed, preset, overrides, contrast_dynamics, augme
     root = logdir or default_run_dir(Path("runs"), cfg.task, cfg.objective.method, cfg.seed)
     run = RunDir(root)
     gl.select_gl_backend()  # the checks that write nothing come before the first write
-    from dreaming_cli.training.trainer import resolve_device
+    from dreaming_cli.device import resolve_device
 
     resolve_device(cfg.device)
     fileio.check_writable(run.root)
@@ -66,25 +73,63 @@ def train(task, method, steps, seed, preset, overrides, contrast_dynamics, augme
         _train(cfg, run, preset)
 
 
+@contextlib.contextmanager
+def built_trainer(cfg: Config, run: RunDir) -> Iterator[Trainer]:
+    """The run's parts, built from the config, handed to the loop: the device (and the process's
+    settings for it), the agent, an env factory, the replay, the checkpoints and the logger,
+    which is closed after. The caller holds the run's lock."""
+    import torch
+
+    from dreaming_cli.agent.build import build_agent
+    from dreaming_cli.device import configure_process, resolve_device
+    from dreaming_cli.envs import registry
+    from dreaming_cli.envs.from_config import env_from_config
+    from dreaming_cli.replay import Replay
+    from dreaming_cli.training.checkpoint import CheckpointDir
+    from dreaming_cli.training.metrics import MetricsLogger
+    from dreaming_cli.training.schedule import Schedule
+    from dreaming_cli.training.trainer import Trainer
+
+    device = resolve_device(cfg.device)
+    configure_process(device, threads=cfg.train.threads,
+                      keep_freed_memory=cfg.train.retain_freed_memory)
+    torch.manual_seed(cfg.seed)
+    action_dim = registry.resolve(cfg.task).action_dim
+    agent = build_agent(cfg, action_dim=action_dim, device=device)
+    run.remove_stale_temp_files()
+    with MetricsLogger(run.root) as logger:
+        yield Trainer(
+            agent=agent, make_env=lambda seed: env_from_config(cfg, seed=seed),
+            replay=Replay(run.episodes, action_dim=action_dim),
+            checkpoints=CheckpointDir(run.checkpoints, keep=cfg.train.keep_checkpoints or None),
+            logger=logger, schedule=Schedule.from_config(cfg), seed=cfg.seed,
+            metadata={"config": to_dict(cfg), "action_dim": action_dim})
+
+
+def save_config(cfg: Config, run: RunDir) -> None:
+    from dreaming_cli import fileio
+
+    text = json.dumps(to_dict(cfg), indent=2).encode()
+    fileio.atomic_write(run.config, lambda f: f.write(text))
+
+
 def _train(cfg: Config, run: RunDir, preset: str) -> None:
     from rich.console import Console
-
-    from dreaming_cli.training.trainer import Trainer, save_config
 
     console = Console(stderr=True)
     save_config(cfg, run)
     console.print(f"[bold]dreaming[/] {cfg.objective.method} on {cfg.task}, seed {cfg.seed}, "
                   f"preset {preset} -> {run.root}", highlight=False)
-    trainer = Trainer(cfg, run)
-    console.print(f"device {trainer.device}, replay in {run.episodes}", highlight=False)
-    already = trainer.already_finished()
-    try:
-        counters = trainer.run_training(console)
-    except OSError as exc:  # disk full, folder removed: the last checkpoint and episodes stand
-        raise UserError(
-            f"Writing to {run.root} failed ({exc.strerror or exc}); nothing already written was "
-            "changed. Free space (or fix the folder) and rerun the same command to resume."
-        ) from exc
+    with built_trainer(cfg, run) as trainer:
+        console.print(f"device {trainer.agent.device}, replay in {run.episodes}", highlight=False)
+        already = trainer.already_finished()
+        try:
+            counters = trainer.run_training(console)
+        except OSError as exc:  # disk full, folder removed: the last checkpoint and episodes stand
+            raise UserError(
+                f"Writing to {run.root} failed ({exc.strerror or exc}); nothing already written "
+                "was changed. Free space (or fix the folder) and rerun the same command to resume."
+            ) from exc
     latest = trainer.checkpoints.latest()
     if already:
         console.print(f"{run.root} already finished at {counters.step} env steps (pass a larger "

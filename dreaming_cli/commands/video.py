@@ -61,8 +61,8 @@ def video(checkpoint, episodes, size, out, seed, fps, device, openloop, context,
     import torch
     from rich.console import Console
 
+    from dreaming_cli.device import resolve_device
     from dreaming_cli.training.restore import restore_agent
-    from dreaming_cli.training.trainer import resolve_device
     from dreaming_cli.video import paths
 
     console = Console(stderr=True, soft_wrap=True)
@@ -87,7 +87,7 @@ def _env(restored, seed: int):
     from dreaming_cli.envs import gl
 
     gl.select_gl_backend()
-    from dreaming_cli.training.trainer import env_from_config
+    from dreaming_cli.envs.from_config import env_from_config
 
     return env_from_config(restored.cfg, seed=seed)
 

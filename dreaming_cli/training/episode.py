@@ -73,3 +73,9 @@ def agent_policy(agent, *, explore: bool) -> Policy:
         return action[0]
 
     return policy
+
+
+def evaluate(agent, env: dm_env.Environment, episodes: int) -> list[float]:
+    """Undiscounted returns of the evaluation action, no noise (docs/method.md §5)."""
+    policy = agent_policy(agent, explore=False)
+    return [run_episode(env, policy).score for _ in range(episodes)]

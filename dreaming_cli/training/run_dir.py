@@ -4,6 +4,11 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from dreaming_cli import fileio
+from dreaming_cli.training.metrics import METRICS_FILE
+
+CONFIG_FILE = "config.json"
+
 
 def default_run_dir(root: Path, task: str, method: str, seed: int) -> Path:
     return root / task / method / f"seed{seed}"
@@ -15,11 +20,11 @@ class RunDir:
 
     @property
     def config(self) -> Path:
-        return self.root / "config.json"
+        return self.root / CONFIG_FILE
 
     @property
     def metrics(self) -> Path:
-        return self.root / "metrics.jsonl"
+        return self.root / METRICS_FILE
 
     @property
     def episodes(self) -> Path:
@@ -33,3 +38,12 @@ class RunDir:
     def lock(self) -> Path:
         """Held (flock) by the `dreaming train` writing this run; no other may write it meanwhile."""
         return self.root / "run.lock"
+
+    def remove_stale_temp_files(self) -> None:
+        """Temp files of a killed run, whatever their age: under the run's lock none is live.
+        (The root's other temp files may be a live `dreaming eval --json`'s: they age out.)"""
+        for folder in (self.episodes, self.checkpoints):
+            fileio.cleanup_temp_files(folder, min_age_s=0)
+        ours = (self.config.name, self.metrics.name, fileio.WRITE_PROBE)
+        fileio.cleanup_temp_files(self.root, min_age_s=0, targets=ours)
+        fileio.cleanup_temp_files(self.root)

@@ -1,35 +1,33 @@
-"""The training loop of SPEC §5: prefill, collect, train every `train_every` env steps, evaluate,
-checkpoint. Rerunning on the same run directory resumes from `checkpoints/latest.pt`.
+"""The training loop of docs/method.md §5: prefill, collect, train every `train_every` env steps,
+evaluate, checkpoint. It is handed its parts (agent, env factory, replay, checkpoint folder,
+logger; `commands/train.py` builds them from the config) and owns the schedule only. Run again
+on the same parts, it resumes from the newest checkpoint.
 
 Checkpoints are written between episodes, so a kill loses at most the episode under way; the
 replay keeps every finished episode on disk; metrics rows after the resumed step are dropped.
 """
 from __future__ import annotations
 
-import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import dm_env
 import numpy as np
 import torch
 
-from dreaming_cli import fileio
 from dreaming_cli.agent.agent import Agent, NonFiniteLossError
 from dreaming_cli.agent.batch import Batch
-from dreaming_cli.agent.build import build_agent
-from dreaming_cli.config import Config, to_dict
-from dreaming_cli.envs.factory import make_env
 from dreaming_cli.errors import UserError
-from dreaming_cli.heap import retain_freed_memory
 from dreaming_cli.replay import Replay
 from dreaming_cli.training.checkpoint import CheckpointDir, load_checkpoint, restore_rng_states, rng_states
-from dreaming_cli.training.episode import agent_policy, run_episode
+from dreaming_cli.training.episode import agent_policy, evaluate, run_episode
 from dreaming_cli.training.metrics import MetricsLogger
-from dreaming_cli.training.progress import Progress
+from dreaming_cli.training.progress import SHORT, Progress
 from dreaming_cli.training.restore import checkpoint_matches
-from dreaming_cli.training.run_dir import RunDir
+from dreaming_cli.training.schedule import Counters, Schedule
 
 EVAL_SEED_OFFSET = 10_000
 
@@ -38,83 +36,42 @@ class TrainingDiverged(UserError):
     """A loss became NaN/inf; the last good checkpoint is left untouched."""
 
 
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise UserError(f"--device {name} was asked for but no CUDA device is available")
-    return torch.device(name)
-
-
-def env_from_config(cfg: Config, *, seed: int) -> dm_env.Environment:
-    kwargs = {"robot": cfg.env.robot} if cfg.task.startswith("ur5") else {}
-    return make_env(
-        cfg.task, seed=seed, action_repeat=cfg.env.action_repeat, image_size=cfg.render_size,
-        time_limit=cfg.env.time_limit, fast_render=cfg.env.fast_render, task_kwargs=kwargs)
-
-
 def robot_model(env: dm_env.Environment) -> str | None:
+    """The arm model a UR5 task was built with (`env.robot`), None for the other tasks."""
     task = getattr(env, "task", None)
     return getattr(task, "robot_model", None)
 
 
 @dataclass
-class Counters:
-    """Where the run is; saved in every checkpoint."""
-
-    step: int = 0
-    episodes: int = 0
-    updates: int = 0
-    next_train: int = 0
-    next_eval: int = 0
-    next_checkpoint: int = 0
-    finished: bool = False
-
-    @classmethod
-    def start(cls, cfg: Config) -> "Counters":
-        t = cfg.train
-        return cls(next_train=t.prefill, next_eval=t.eval_every, next_checkpoint=t.checkpoint_every)
-
-
-def evaluate(agent: Agent, env: dm_env.Environment, episodes: int) -> list[float]:
-    """Undiscounted returns of the mean action, no noise (SPEC §5)."""
-    policy = agent_policy(agent, explore=False)
-    return [run_episode(env, policy).score for _ in range(episodes)]
-
-
-@dataclass
 class Trainer:
-    cfg: Config
-    run: RunDir
-    agent: Agent = field(init=False)
+    agent: Agent
+    make_env: Callable[[int], dm_env.Environment]
+    """seed -> a new env of the task: the evaluation env, and one per resumed training stretch."""
+    replay: Replay
+    checkpoints: CheckpointDir
+    logger: MetricsLogger
+    schedule: Schedule
+    seed: int
+    """Of the prefill actions and the replay sampling (numpy), and of the envs."""
+    metadata: dict[str, Any] = field(default_factory=dict)
+    """Plain values saved in every checkpoint beside the loop's own state (the config, ...)."""
 
     def __post_init__(self) -> None:
-        cfg = self.cfg
-        self.device = resolve_device(cfg.device)
-        if cfg.train.threads:
-            torch.set_num_threads(cfg.train.threads)
-        if cfg.train.retain_freed_memory and self.device.type == "cpu":
-            retain_freed_memory()
-        torch.manual_seed(cfg.seed)
-        self.rng = np.random.default_rng(cfg.seed)
-        self.counters = Counters.start(cfg)
-        self.eval_env = env_from_config(cfg, seed=cfg.seed + EVAL_SEED_OFFSET)
+        self.rng = np.random.default_rng(self.seed)
+        self.counters = Counters.start(self.schedule)
+        self.eval_env = self.make_env(self.seed + EVAL_SEED_OFFSET)
         self.action_dim = self.eval_env.action_spec().shape[0]
-        self.agent = build_agent(cfg, action_dim=self.action_dim, device=self.device)
-        self.replay = Replay(self.run.episodes, action_dim=self.action_dim)
-        self.checkpoints = CheckpointDir(self.run.checkpoints, keep=cfg.train.keep_checkpoints or None)
         self.pending: dict[str, list[torch.Tensor]] = {}
         self.last = {"train/return": float("nan"), "eval/return": float("nan")}
 
     # ---- state ---------------------------------------------------------------------------
     def payload(self) -> dict:
         return {
+            **self.metadata,
             "counters": vars(self.counters).copy(),
             "agent": self.agent.state_dict(),
             "optimizers": self.agent.optimizer_state(),
             "rng": rng_states(self.rng),
-            "config": to_dict(self.cfg),
-            "action_dim": self.action_dim,
             "robot_model": robot_model(self.eval_env),
         }
 
@@ -130,19 +87,18 @@ class Trainer:
         return self.checkpoints.save(self.counters.step, self.payload())
 
     def already_finished(self) -> bool:
-        """The run directory holds a run that reached (at least) this config's `train.steps`."""
+        """The checkpoints hold a run that reached (at least) the schedule's `steps`."""
         latest = self.checkpoints.latest()
         if latest is None:
             return False
         counters = load_checkpoint(latest)["counters"]
-        return bool(counters["finished"]) and counters["step"] >= self.cfg.train.steps
+        return bool(counters["finished"]) and counters["step"] >= self.schedule.steps
 
     # ---- the loop ------------------------------------------------------------------------
     def run_training(self, console=None) -> Counters:
-        """Train to `train.steps`, resuming what the run directory holds. The caller holds the
-        run's lock (`RunDir.lock`), so no other process writes these folders meanwhile."""
-        cfg, c = self.cfg, self.counters
-        self._remove_stale_temp_files()
+        """Train to the schedule's `steps`, resuming what the checkpoints and the replay hold.
+        The caller holds the run's lock (`RunDir.lock`), so no other process writes meanwhile."""
+        s, c = self.schedule, self.counters
         latest = self.checkpoints.latest()
         if latest is not None:
             self.restore(latest)
@@ -150,107 +106,91 @@ class Trainer:
         restored_step, restored_finished = c.step, c.finished
         self.replay.load()
         # Episodes finished after the checkpoint are kept, and the step counter follows them.
-        c.step = max(c.step, self.replay.num_steps * cfg.env.action_repeat)
+        c.step = max(c.step, self.replay.num_steps * s.action_repeat)
         c.episodes = max(c.episodes, self.replay.num_episodes)
-        c.finished = c.finished and c.step >= cfg.train.steps  # a larger --steps extends the run
+        c.finished = c.finished and c.step >= s.steps  # a larger --steps extends the run
         # Rows after the resumed step are redone; so is a final row whose checkpoint a kill lost.
         final_saved = restored_finished and restored_step == c.step
-        logger = MetricsLogger(self.run.root)
-        logger.truncate_after(
+        self.logger.truncate_after(
             c.step, keep=lambda row: final_saved or row["step"] < c.step or "final" not in row)
-        env = env_from_config(cfg, seed=cfg.seed * 1_000_003 + c.episodes)
-        progress = Progress(total=cfg.train.steps, start=c.step, console=console)
-        try:
-            with progress:
-                while c.step < cfg.train.steps:
-                    self._episode(env, logger, progress)
-                if not c.finished:
-                    self._final(logger)
-        finally:
-            logger.close()
+        env = self.make_env(self.seed * 1_000_003 + c.episodes)
+        with Progress(total=s.steps, start=c.step, console=console) as progress:
+            while c.step < s.steps:
+                self._episode(env, progress)
+            if not c.finished:
+                self._final()
         return c
 
-    def _remove_stale_temp_files(self) -> None:
-        """Temp files of a killed run, whatever their age: under the run's lock none is live.
-        (The root's other temp files may be a live `dreaming eval --json`'s: they age out.)"""
-        for folder in (self.run.episodes, self.run.checkpoints):
-            fileio.cleanup_temp_files(folder, min_age_s=0)
-        ours = (self.run.config.name, self.run.metrics.name, fileio.WRITE_PROBE)
-        fileio.cleanup_temp_files(self.run.root, min_age_s=0, targets=ours)
-        fileio.cleanup_temp_files(self.run.root)
-
-    def _episode(self, env: dm_env.Environment, logger: MetricsLogger, progress: Progress) -> None:
-        cfg, c = self.cfg, self.counters
+    def _episode(self, env: dm_env.Environment, progress: Progress) -> None:
+        s, c = self.schedule, self.counters
         explore = agent_policy(self.agent, explore=True)
         low = -np.ones(self.action_dim, np.float32)
 
         def policy(time_step, first):
-            if c.step < cfg.train.prefill:
+            if c.step < s.prefill:
                 return self.rng.uniform(low, -low).astype(np.float32)
             return explore(time_step, first)
 
         def on_step(time_step, action):
-            c.step += cfg.env.action_repeat
+            c.step += s.action_repeat
             progress.advance(c.step)
             if c.step >= c.next_train and self.replay.num_episodes:
                 self._train_phase()
-                c.next_train += cfg.train.train_every
+                c.next_train += s.train_every
                 progress.update_info(self._info())
 
         started = time.perf_counter()
         episode = run_episode(env, policy, on_step=on_step)
-        fps = episode.length * cfg.env.action_repeat / (time.perf_counter() - started)
+        fps = episode.length * s.action_repeat / (time.perf_counter() - started)
         c.episodes += 1
         self.last["train/return"] = episode.score
-        row = {"train/return": episode.score, "train/length": episode.length * cfg.env.action_repeat,
+        row = {"train/return": episode.score, "train/length": episode.length * s.action_repeat,
                "train/episodes": c.episodes, "replay/steps": self.replay.num_steps + episode.length,
                "perf/fps": fps, "train/updates": c.updates}
         row.update(self._flush_pending())
         if c.step >= c.next_eval:
-            row.update(self._evaluate(cfg.train.eval_episodes))
+            row.update(self._evaluate(s.eval_episodes))
             while c.next_eval <= c.step:
-                c.next_eval += cfg.train.eval_every
+                c.next_eval += s.eval_every
         # The row before the episode file: a kill between them drops the row on resume (its step
         # is past the episodes on disk) rather than keeping an episode without its row.
-        logger.log(c.step, row)
+        self.logger.log(c.step, row)
         self.replay.add_episode(episode.finish())
         progress.update_info(self._info())
-        if c.step >= c.next_checkpoint and c.step < cfg.train.steps:
+        if c.step >= c.next_checkpoint and c.step < s.steps:
             self.save()
             while c.next_checkpoint <= c.step:
-                c.next_checkpoint += cfg.train.checkpoint_every
+                c.next_checkpoint += s.checkpoint_every
 
-    def _final(self, logger: MetricsLogger) -> None:
+    def _final(self) -> None:
         c = self.counters
         row = self._flush_pending()
-        row.update(self._evaluate(self.cfg.train.final_eval_episodes))
+        row.update(self._evaluate(self.schedule.final_eval_episodes))
         row["final"] = 1.0
-        logger.log(c.step, row)
+        self.logger.log(c.step, row)
         c.finished = True
         self.save()
 
     def _train_phase(self) -> None:
-        t = self.cfg.train
-        first = self.counters.updates == 0 and t.pretrain > 0
-        updates = t.pretrain if first else t.train_steps
+        s, c = self.schedule, self.counters
+        updates = s.phase_updates(c.updates)
         started = time.perf_counter()
         for _ in range(updates):
-            data = self.replay.sample(t.batch_size, t.seq_len, self.rng)
+            data = self.replay.sample(s.batch_size, s.seq_len, self.rng)
             try:
-                index = self.counters.updates  # the checkpointed count: a resume keeps the phase
                 metrics = self.agent.update(
-                    Batch.from_numpy(data, self.device), train_actor=index >= t.actor_warmup,
-                    train_probe=index % self.cfg.objective.probe_every == 0)
+                    Batch.from_numpy(data, self.agent.device),
+                    train_actor=s.trains_actor(c.updates), train_probe=s.trains_probe(c.updates))
             except NonFiniteLossError as exc:
                 raise TrainingDiverged(
-                    f"Training diverged at env step {self.counters.step}: {exc}. The last good "
+                    f"Training diverged at env step {c.step}: {exc}. The last good "
                     f"checkpoint was kept ({self.checkpoints.latest() or 'none written yet'})."
                 ) from exc
-            self.counters.updates += 1
+            c.updates += 1
             for key, value in metrics.items():
                 self.pending.setdefault(key, []).append(value)
         seconds = (time.perf_counter() - started) / updates
-        seconds_t = torch.tensor(seconds, device=self.device)  # stacked with the device's metrics
+        seconds_t = torch.tensor(seconds, device=self.agent.device)  # stacked with the metrics
         self.pending.setdefault("perf/update_s", []).append(seconds_t)
 
     def _flush_pending(self) -> dict[str, float]:
@@ -271,10 +211,5 @@ class Trainer:
                 "eval/returns": returns}
 
     def _info(self) -> dict[str, float]:
-        keys = ("train/return", "eval/return", "loss/model", "loss/nce_0", "loss/image", "loss/actor")
-        return {k: self.last[k] for k in keys if k in self.last}
-
-
-def save_config(cfg: Config, run: RunDir) -> None:
-    text = json.dumps(to_dict(cfg), indent=2).encode()
-    fileio.atomic_write(run.config, lambda f: f.write(text))
+        """The values the progress line shows."""
+        return {k: self.last[k] for k in SHORT if k in self.last}

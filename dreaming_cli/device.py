@@ -1,0 +1,25 @@
+"""Where the updates run: the torch device, and the process-wide settings that go with it."""
+from __future__ import annotations
+
+import torch
+
+from dreaming_cli.errors import UserError
+from dreaming_cli.heap import retain_freed_memory
+
+
+def resolve_device(name: str) -> torch.device:
+    """`auto` is CUDA when present, else the CPU; a CUDA device asked for must exist."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise UserError(f"--device {name} was asked for but no CUDA device is available")
+    return torch.device(name)
+
+
+def configure_process(device: torch.device, *, threads: int, keep_freed_memory: bool) -> None:
+    """torch's intra-op threads (0: its default) and, on the CPU, the allocator setting of
+    `heap.retain_freed_memory`. Both are the whole process's: set once, by a command."""
+    if threads:
+        torch.set_num_threads(threads)
+    if keep_freed_memory and device.type == "cpu":
+        retain_freed_memory()
