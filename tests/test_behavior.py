@@ -54,7 +54,7 @@ def test_lambda_zero_is_one_step_td_target():
 
 
 def test_lambda_return_per_step_discount():
-    """γ_t may vary (pcont): the recursion uses γ_t at its own step."""
+    """γ_t may vary per step: the recursion uses γ_t at its own step."""
     r, v = col(1.0, 1.0), col(0.0, 3.0)
     g = col(0.5, 0.25)
     got = lambda_return(r, v, g, torch.tensor([8.0], dtype=torch.float64), 0.5)

@@ -82,7 +82,7 @@ def test_free_nats_above_threshold_is_the_batch_mean_kl():
     assert torch.count_nonzero(post.mean.grad) > 0 and torch.count_nonzero(prior.mean.grad) > 0
 
 
-# ---- observe / imagine -----------------------------------------------------------------------
+# ---- observe / open_loop ---------------------------------------------------------------------
 
 def test_observe_equals_manual_obs_step_loop():
     rssm = make_rssm()
@@ -119,12 +119,12 @@ def test_observe_first_step_starts_from_zeros_with_actions_0():
     torch.testing.assert_close(prior.deter[:, 0], rssm.cell(x, torch.zeros(2, D)))
 
 
-def test_imagine_equals_manual_img_step_loop():
+def test_open_loop_equals_manual_img_step_loop():
     rssm = make_rssm()
     start = random_state((3,), seed=12)
     actions = torch.randn(3, 5, A)
     torch.manual_seed(13)
-    out = rssm.imagine(start, actions)
+    out = rssm.open_loop(start, actions)
     torch.manual_seed(13)
     state, states = start, []
     for t in range(5):

@@ -97,9 +97,10 @@ class Behavior(nn.Module):
         self.return_scale = ReturnScale(return_norm_decay) if return_norm else None
 
     def imagine(self, rssm: RSSM, start: State) -> tuple[State, torch.Tensor, torch.Tensor]:
-        """H prior steps from `start` (N, ...), actions sampled from the actor -> states
-        (H, N, ...), the actions (H, N, A) and −log π of each action (H, N), the one-sample
-        entropy estimate of the squashed distribution (its tanh Jacobian included)."""
+        """Imagination: H prior steps from `start` (N, ...), actions sampled from the actor ->
+        states (H, N, ...), time-major, the actions (H, N, A) and −log π of each action (H, N),
+        the one-sample entropy estimate of the squashed distribution (its tanh Jacobian
+        included). (The prior rolled with given actions is `RSSM.open_loop`.)"""
         state, states, actions, neg_logp = start, [], [], []
         for _ in range(self.horizon):
             dist = self.actor(state.feat.detach())
@@ -118,9 +119,9 @@ class Behavior(nn.Module):
         feat = states.feat
         reward = reward_head(feat)
         value = self.value(feat)
-        pcont = torch.full_like(reward, self.discount)
-        returns = lambda_return(reward[:-1], value[:-1], pcont[:-1], value[-1], self.lambda_)
-        weight = torch.cumprod(torch.cat([torch.ones_like(pcont[:1]), pcont[:-2]], 0), 0)
+        discount = torch.full_like(reward, self.discount)
+        returns = lambda_return(reward[:-1], value[:-1], discount[:-1], value[-1], self.lambda_)
+        weight = torch.cumprod(torch.cat([torch.ones_like(discount[:1]), discount[:-2]], 0), 0)
         metrics = {"imagine/action_abs": actions.detach().abs().mean(),
                    "imagine/action_saturated": (actions.detach().abs() > 0.99).float().mean()}
         objective = returns

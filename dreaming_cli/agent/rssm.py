@@ -99,8 +99,9 @@ class RSSM(nn.Module):
             priors.append(prior)
         return State.stack(posts), State.stack(priors)
 
-    def imagine(self, start: State, actions: torch.Tensor) -> State:
-        """Open-loop prior rollout from `start` (B, ...) with actions (B, H, A) -> (B, H, ...)."""
+    def open_loop(self, start: State, actions: torch.Tensor) -> State:
+        """The prior rolled from `start` (B, ...) with given actions (B, H, A) -> (B, H, ...),
+        batch-major. (Imagination, with the actor choosing the actions, is `Behavior.imagine`.)"""
         state, states = start, []
         for t in range(actions.shape[1]):
             state = self.img_step(state, actions[:, t])

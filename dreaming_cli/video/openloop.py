@@ -4,7 +4,7 @@ For one recorded episode (image[t], action[t] with action[t] the action that led
 
 1. the first `context` frames are filtered with the posterior, `rssm.observe` on the encoder
    embeddings of their act_view images and the recorded actions;
-2. from the last context posterior the prior is rolled open loop, `rssm.imagine` with the
+2. from the last context posterior the prior is rolled open loop, `rssm.open_loop` with the
    recorded actions[context : context + horizon], so prior step j stands for image[context + j];
 3. every step is decoded: posterior features for the context, prior features after it.
 
@@ -67,7 +67,7 @@ def predict(
     embed = world_model.encoder(view[:, :context])
     post, _ = world_model.rssm.observe(embed, actions[:, :context])
     start = post.map(lambda x: x[:, -1])
-    prior = world_model.rssm.imagine(start, actions[:, context:])
+    prior = world_model.rssm.open_loop(start, actions[:, context:])
     feat = torch.cat([decoder_features(post, sample=sample), decoder_features(prior, sample=sample)], 1)
     truth, model = to_uint8(view[0]), to_uint8(decoder(feat)[0])
     return Prediction(truth=truth, model=model, error=abs_error(truth, model), context=context)
