@@ -18,7 +18,6 @@ import numpy as np
 import pytest
 import torch
 
-from dreaming_cli.cli import main as cli_main
 
 # A run small enough for a fixture: one random-action episode, then the final eval and checkpoint.
 TRAIN = ("train", "cartpole-balance", "--preset", "smoke", "--steps", "100", "--set", "train.threads=1")
@@ -77,8 +76,6 @@ def files(tmp_path_factory) -> dict[str, Path]:
     return {"tmp": tmp, "run": run, "ckpt": ckpt}
 
 
-HAS_VIDEO = "video" in cli_main.commands
-NEEDS_VIDEO = pytest.mark.skipif(not HAS_VIDEO, reason="`dreaming video` is not written yet")
 NEEDS_NO_CUDA = pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is present here")
 
 # (id, argv with {placeholders} from `files`, regex the one stderr line must match after "Error: ")
@@ -133,8 +130,8 @@ CASES = [
     ("agent of another version", ["eval", "{tmp}/mismatch.pt"],
      (r"mismatch\.pt \(written by dreaming \d.*\) does not match this version's agent \(dreaming \d.*\): "
       r".*Missing key\(s\) in state_dict")),
-    pytest.param("video folder missing", ["video", "{ckpt}", "--out", "/nonexistent/dir/x.mp4"],
-                 r"Folder of --out does not exist: /nonexistent/dir$", marks=NEEDS_VIDEO),
+    ("video folder missing", ["video", "{ckpt}", "--out", "/nonexistent/dir/x.mp4"],
+     r"Folder of --out does not exist: /nonexistent/dir$"),
 ]
 
 

@@ -1,6 +1,10 @@
 """Every task as a gymnasium env: gymnasium's own checker on a DMC task and both custom tasks, the
-ids, seeding against `make_env`, and time-limit truncation."""
+ids, seeding against `make_env`, time-limit truncation, and an import without side effects."""
 from __future__ import annotations
+
+import os
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -10,6 +14,21 @@ from gymnasium.utils.env_checker import check_env
 from dreaming_cli.envs import registry
 from dreaming_cli.envs.factory import make_env
 from dreaming_cli.envs.gym_env import DreamingEnv, env_id, register_all
+
+
+@pytest.fixture(autouse=True, scope="module")
+def registered():
+    register_all()
+
+
+def test_importing_gym_env_registers_nothing_and_leaves_gl_alone():
+    probe = ("import os, sys, gymnasium; import dreaming_cli.envs.gym_env; "
+             "print(os.environ.get('MUJOCO_GL'), 'dm_control' in sys.modules, "
+             "any(i.startswith('dreaming/') for i in gymnasium.registry))")
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env,
+                         check=True, timeout=120).stdout.split()
+    assert out == ["None", "False", "False"]
 
 
 @pytest.mark.parametrize("task", ["cartpole-swingup", "ur5-reach", "connector-insert"])
@@ -50,7 +69,7 @@ def test_reset_seed_gives_make_envs_episodes():
 
 
 def test_the_time_limit_truncates_and_never_terminates():
-    env = gym.make("dreaming_cli.envs.gym_env:dreaming/cartpole-swingup-v1", time_limit=10)
+    env = gym.make("dreaming_cli.envs.gym_register:dreaming/cartpole-swingup-v1", time_limit=10)
     env.reset(seed=0)
     ends = [env.step(np.zeros(1, np.float32))[2:4] for _ in range(5)]  # 10 env steps, repeat 2
     assert ends == [(False, False)] * 4 + [(False, True)]

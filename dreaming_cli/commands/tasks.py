@@ -13,7 +13,6 @@ from rich.text import Text
 
 from dreaming_cli.envs import registry
 
-IMAGE_SIZE = 64  # what the agent sees; stored at 72 and cropped when it augments (SPEC §3)
 
 
 @click.group()
@@ -61,7 +60,7 @@ def _print_unsqueezed(table: Table) -> None:
 def _record(info: registry.TaskInfo) -> dict:
     record = dataclasses.asdict(info)
     record["cameras"] = list(info.cameras)
-    record["image_size"] = IMAGE_SIZE
+    record["image_size"] = registry.IMAGE_SIZE
     return record
 
 
@@ -76,7 +75,7 @@ def _table(infos: list[registry.TaskInfo], show_all: bool) -> Table:
         table.add_column(header, justify=justify, no_wrap=header != "description")
     for info in infos:
         cells = [
-            info.name, info.suite, str(info.action_dim), f"{IMAGE_SIZE}×{IMAGE_SIZE}",
+            info.name, info.suite, str(info.action_dim), f"{registry.IMAGE_SIZE}×{registry.IMAGE_SIZE}",
             " + ".join(str(c) for c in info.cameras), str(info.time_limit),
             str(info.action_repeat), info.version, info.description,
         ]

@@ -25,7 +25,7 @@ def make_env(
     *,
     seed: int,
     action_repeat: int = registry.ACTION_REPEAT,
-    image_size: int = 64,
+    image_size: int = registry.IMAGE_SIZE,
     time_limit: int = registry.TIME_LIMIT,
     fast_render: bool = False,
     include_state: bool = False,

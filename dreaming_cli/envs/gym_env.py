@@ -1,9 +1,11 @@
 """Every task of `dreaming tasks list --all` as a gymnasium environment: the same pixel pipeline.
 
     import gymnasium as gym
-    import dreaming_cli.envs.gym_env                    # registers the ids (or: register_all())
+    from dreaming_cli.envs.gym_env import register_all
+    register_all()                                      # registers the ids
     env = gym.make("dreaming/cup-catch-v1", render_mode="rgb_array")
-    # or, importing on the fly: gym.make("dreaming_cli.envs.gym_env:dreaming/cup-catch-v1")
+    # or, importing and registering on the fly:
+    #     gym.make("dreaming_cli.envs.gym_register:dreaming/cup-catch-v1")
 
 Ids: `dreaming/<task name>-v<N>`, the name as `dreaming tasks list` spells it and N the major
 number of the task's version (a custom task's `VERSION`, dm_control's version for DMC tasks), so
@@ -14,9 +16,10 @@ the action repeat (2); an episode is 1000 env steps (500 agent steps) and ends w
 `terminated`). `reset(seed=s)` reseeds the task's random state in place, so it gives the episodes
 `make_env(task, seed=s)` gives. `render()` is the pipeline's large view (256 px per camera).
 
-Importing this module registers the ids, which imports dm_control after choosing the headless GL
-backend as the CLI does (a `MUJOCO_GL` you set wins). Gymnasium ≥ 1.0 has no plugin entry
-points, so registration is this import (or `register_all()`).
+Importing this module does nothing else: `register_all()` registers the ids, which lists the DMC
+tasks, which imports dm_control after choosing the headless GL backend as the CLI does (a
+`MUJOCO_GL` you set wins). Gymnasium ≥ 1.0 has no plugin entry points; `gym_register` is the
+module whose import registers, for gymnasium's "module:id" spelling.
 """
 from __future__ import annotations
 
@@ -42,7 +45,7 @@ class DreamingEnv(gymnasium.Env):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 50}
 
-    def __init__(self, task: str, *, render_mode: str | None = None, image_size: int = 64,
+    def __init__(self, task: str, *, render_mode: str | None = None, image_size: int = registry.IMAGE_SIZE,
                  action_repeat: int = registry.ACTION_REPEAT, time_limit: int = registry.TIME_LIMIT,
                  fast_render: bool = False, render_size: int = 256, task_kwargs: dict[str, Any] | None = None):
         if render_mode not in (None, "rgb_array"):
@@ -92,6 +95,3 @@ def register_all() -> list[str]:
             gymnasium.register(id=ident, entry_point=f"{__name__}:DreamingEnv", kwargs={"task": info.name})
         ids.append(ident)
     return ids
-
-
-register_all()

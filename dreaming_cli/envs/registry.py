@@ -22,9 +22,9 @@ from typing import Literal
 from dreaming_cli.envs import gl
 from dreaming_cli.errors import UnknownTaskError
 
-ACTION_REPEAT = 2  # SPEC §5: every task, DMC and custom.
-TIME_LIMIT = 1000  # env steps per episode (SPEC §5, §7).
-CUSTOM_PACKAGE = "dreaming_cli.tasks"
+ACTION_REPEAT = 2  # docs/method.md §5: every task, DMC and custom.
+TIME_LIMIT = 1000  # env steps per episode (docs/method.md §5, §7).
+IMAGE_SIZE = 64  # side of the agent's square image (docs/method.md §2); 72 where it random-crops
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,7 +59,7 @@ _DMC_ACTION_DIM: dict[str | tuple[str, str], int] = {
     ("swimmer", "swimmer6"): 5, ("swimmer", "swimmer15"): 14,
 }
 
-# The paper's 13 DMC tasks (SPEC §7): name -> (domain, task, description).
+# The paper's 13 DMC tasks (docs/method.md §7): name -> (domain, task, description).
 _PAPER_DMC: dict[str, tuple[str, str, str]] = {
     "cup-catch": ("ball_in_cup", "catch", "Swing a ball on a string up and catch it in a cup."),
     "reacher-easy": ("reacher", "easy", "Two-link arm touches a large random target."),
