@@ -100,8 +100,8 @@ class ObjectiveConfig:
     probe_decoder: bool = True
     """Train a decoder on detached features for open-loop videos (no gradient reaches the model)."""
     probe_every: int = 10
-    """Train the probe decoder on every N-th update only: it serves videos, and training it on
-    every update would nearly double Dreaming's update time (10.0 s vs 5.6 s, paper config)."""
+    """Train the probe decoder on every N-th update of the run only: it serves videos, and
+    training it on every update would nearly double Dreaming's update time (docs/performance.md)."""
 
 
 @dataclass
@@ -182,8 +182,8 @@ class TrainConfig:
     """torch intra-op threads (0: torch's default)."""
     retain_freed_memory: bool = True
     """On the CPU (glibc): keep freed memory in the process instead of returning it to the
-    kernel, so an update reuses its large buffers instead of page-faulting them in again: 1.2-1.3x
-    faster updates at the paper config here, peak RSS +25-60% (docs/performance.md)."""
+    kernel, so an update reuses its large buffers instead of page-faulting them in again: faster
+    updates for a higher peak RSS (both measured in docs/performance.md)."""
     compile: bool = False
     """torch.compile the RSSM's prior and posterior steps, the sequential part of every update.
     On this project's 2-core CPU it was slower (docs/performance.md); meant for CUDA."""

@@ -3,12 +3,11 @@
 glibc hands every block above its mmap threshold (32 MB at most) to the kernel on `free` and
 maps fresh pages on the next `malloc`. At the paper config an update's large temporaries (the
 images, the first conv layers' activations and their gradients: 100-300 MB each) are allocated
-anew on every update, so every update faulted them in again, page by page: 1.4 M minor faults,
-1.8-3 s of a 7.5-8.6 s `dreamer` update on this project's 2-core VM (docs/performance.md). With
-mmap off for large blocks and trimming off, freed blocks go back to malloc's heap and the next
-update reuses them: after the first few updates, a handful of faults per update. The cost is a
-higher resident set (freed blocks stay mapped, and the heap fragments a little): peak RSS
-+25-60% here.
+anew on every update, so every update faulted them in again, page by page, a large part of the
+update's time on a small CPU machine. With mmap off for large blocks and trimming off, freed
+blocks go back to malloc's heap and the next update reuses them: after the first few updates, a
+handful of faults per update. The cost is a higher resident set (freed blocks stay mapped, and
+the heap fragments a little). The figures: docs/performance.md, "Page faults".
 
 The replay's flat arrays, which must grow in place, live in their own memory maps (replay.py),
 untouched by this.

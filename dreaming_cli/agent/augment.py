@@ -26,7 +26,8 @@ def random_crop(images: torch.Tensor, size: int, *, per_frame: bool = False) -> 
     left = torch.randint(0, width - size + 1, shape, device=images.device)
     if per_frame:
         return _gather_crop(images, top, left, size)
-    # One window per sequence: B strided slices beat a (B·L·S·S)-element gather by ~10× on CPU.
+    # One window per sequence: B strided slices, much faster on the CPU than a (B·L·S·S)-element
+    # gather (docs/performance.md).
     return torch.stack([
         images[b, :, y : y + size, x : x + size]
         for b, (y, x) in enumerate(zip(top[:, 0].tolist(), left[:, 0].tolist()))

@@ -40,8 +40,8 @@ class Encoder(nn.Module):
         self.net = nn.Sequential(*layers)
         self.out_dim = depth * 8 * 2 * 2
         init_like_keras(self)
-        # NHWC convolutions: 1.6x faster fwd+bwd on this CPU (oneDNN); the tensor-core layout on
-        # CUDA. (The decoder's transposed convolutions gain nothing from it here.)
+        # NHWC (channels-last) convolutions: faster forward and backward in oneDNN's CPU kernels
+        # (docs/performance.md), and the tensor-core layout on CUDA.
         self.net.to(memory_format=torch.channels_last)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
@@ -64,7 +64,7 @@ class Decoder(nn.Module):
             nn.ConvTranspose2d(depth, channels, 6, stride=2),
         )
         init_like_keras(self)
-        # NHWC for the transposed convolutions on 5x5 and larger inputs: 1.2-1.5x faster here.
+        # NHWC for the transposed convolutions on 5x5 and larger inputs (docs/performance.md).
         self.net[2:].to(memory_format=torch.channels_last)
 
     def forward(self, feat: torch.Tensor) -> torch.Tensor:
@@ -81,7 +81,8 @@ def first_transposed_conv(conv: nn.ConvTranspose2d, x: torch.Tensor) -> torch.Te
     """`conv` applied to x viewed as (N, C, 1, 1), computed as the one matmul it is.
 
     On a 1×1 input a transposed convolution writes weight[c_in] · x[c_in] onto a k×k patch:
-    x @ weight.reshape(C_in, C_out·k·k). oneDNN's transposed-conv kernel took 9x longer for it.
+    x @ weight.reshape(C_in, C_out·k·k), far faster than oneDNN's transposed-conv kernel
+    (docs/performance.md).
     """
     c_in, c_out, kh, kw = conv.weight.shape
     out = x @ conv.weight.reshape(c_in, c_out * kh * kw)
@@ -91,9 +92,9 @@ def first_transposed_conv(conv: nn.ConvTranspose2d, x: torch.Tensor) -> torch.Te
 def output_transposed_conv(conv: nn.ConvTranspose2d, x: torch.Tensor) -> torch.Tensor:
     """The decoder's 3-channel output layer, its forward pass computed as a sub-pixel convolution.
 
-    oneDNN's transposed convolution is slow with 3 output channels (43 GFLOP/s at the paper
-    config, 2.4x slower than the same layer as below); its backward pass is fast, so only the
-    forward is rewritten. Measured on the CPU only, so CUDA keeps the plain layer.
+    oneDNN's transposed convolution is slow with 3 output channels, and the same layer as below
+    is not (docs/performance.md); its backward pass is fast, so only the forward is rewritten.
+    Measured on the CPU only, so CUDA keeps the plain layer.
     """
     if x.device.type != "cpu" or conv.stride != (2, 2) or conv.kernel_size[0] % 2:
         return conv(x)
