@@ -1,6 +1,6 @@
 """Typed configuration: dataclasses with a doc line per field, named presets, `--set` overrides.
 
-The `paper` preset is SPEC.md's defaults (the dataclass defaults). Other presets change only
+The `paper` preset is docs/method.md's defaults (the dataclass defaults). Other presets change only
 the fields they name. A run's merged config is saved in its run directory as `config.json`.
 """
 from __future__ import annotations
@@ -74,9 +74,10 @@ class ObjectiveConfig:
     overshoot: int = 3
     """K: overshooting distance of J_NCE_k and J_KL_k (dreaming only)."""
     kl_shift: int = 0
-    """J_KL_k compares q(s_{t+k+shift}) with a (k+shift)-step prediction, k = 1..K. 0: SPEC §3.7
-    (KL_1 is then the one-step KL again, with the posterior stop-gradient); 1: the indexing of
-    the paper's J_KL_k definition (eq. 3: k open-loop steps, then one more; distances 2..K+1)."""
+    """J_KL_k compares q(s_{t+k+shift}) with a (k+shift)-step prediction, k = 1..K
+    (docs/method.md §8.5). 0: KL_1 is then the one-step KL again, with the posterior
+    stop-gradient; 1: the indexing of the paper's J_KL_k definition (eq. 3: k open-loop steps,
+    then one more; distances 2..K+1)."""
     contrast_dynamics: str = "linear"
     """Dynamics inside J_NCE_k: `linear` (independent W_z, W_a) or `shared` (the RSSM's GRU prior)."""
     augment: str = "crop"
@@ -100,8 +101,9 @@ class ObjectiveConfig:
     probe_decoder: bool = True
     """Train a decoder on detached features for open-loop videos (no gradient reaches the model)."""
     probe_every: int = 10
-    """Train the probe decoder on every N-th update of the run only: it serves videos, and
-    training it on every update would nearly double Dreaming's update time (docs/performance.md)."""
+    """Train the probe decoder on every N-th update of the run only (docs/method.md §8.9): it
+    serves videos, and training it on every update would nearly double Dreaming's update time
+    (docs/performance.md)."""
 
 
 @dataclass
@@ -391,7 +393,7 @@ def validate(cfg: Config) -> None:
         (obj.probe_every > 0, "objective.probe_every must be positive"),
         (cfg.train.steps > 0, f"train.steps must be positive, got {cfg.train.steps}"),
         (cfg.train.batch_size > 0, "train.batch_size must be positive"),
-        (obj.kl_shift in (0, 1), "objective.kl_shift must be 0 (SPEC) or 1 (paper's indexing)"),
+        (obj.kl_shift in (0, 1), "objective.kl_shift must be 0 (docs/method.md §8.5) or 1 (the paper's indexing)"),
         (cfg.train.seq_len > obj.overshoot + obj.kl_shift,
          "train.seq_len must exceed objective.overshoot + objective.kl_shift"),
         (cfg.train.train_every > 0, "train.train_every must be positive"),

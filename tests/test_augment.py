@@ -1,4 +1,4 @@
-"""The image preprocessors of SPEC §3.1: random crops, centre crop, colour jitter."""
+"""The image preprocessors of docs/method.md §3.1: random crops, centre crop, colour jitter."""
 from __future__ import annotations
 
 import torch

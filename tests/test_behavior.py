@@ -1,4 +1,4 @@
-"""Behaviour learning numbers (SPEC §4): λ-returns, discount weights, actor and value losses."""
+"""Behaviour learning numbers (docs/method.md §4): λ-returns, discount weights, actor and value losses."""
 from __future__ import annotations
 
 import pytest

@@ -1,4 +1,4 @@
-"""Numbers of the representation objectives: InfoNCE of Dreaming (SPEC §3.5–3.6), its linear
+"""Numbers of the representation objectives: InfoNCE of Dreaming (docs/method.md §3.5–3.6), its linear
 dynamics (§3.4), the state-model NCE of `dreamer-nce` and the image likelihood of `dreamer`."""
 from __future__ import annotations
 
@@ -363,7 +363,7 @@ def test_image_nll_is_half_squared_error_summed_over_pixels():
 
 def test_dreaming_nce_reproduced_by_hand_from_two_independent_views():
     """Every number of J_NCE_k recomputed from the encoder's two calls (views A and B), the
-    posterior and the linear dynamics, with the row/column layout of SPEC §3.6 written out."""
+    posterior and the linear dynamics, with the row/column layout of docs/method.md §3.6 written out."""
     torch.manual_seed(13)
     wm = tiny_world_model()
     K, B, L = 2, 3, 5

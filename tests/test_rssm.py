@@ -1,5 +1,5 @@
 """RSSM numbers: the diagonal-Gaussian KL, the filter and open loop against manual loops, latent
-overshooting (SPEC §3.7) and its stop-gradient and free nats."""
+overshooting (docs/method.md §3.7) and its stop-gradient and free nats."""
 from __future__ import annotations
 
 import pytest

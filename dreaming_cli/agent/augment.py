@@ -1,4 +1,4 @@
-"""Image preprocessors of SPEC §3.1: random crop, centre crop, colour jitter.
+"""Image preprocessors of docs/method.md §3.1: random crop, centre crop, colour jitter.
 
 Crops work on uint8 (B, L, H, W, C) batches with one gather, before the float conversion.
 """
@@ -19,7 +19,8 @@ def _gather_crop(images: torch.Tensor, top: torch.Tensor, left: torch.Tensor, si
 
 
 def random_crop(images: torch.Tensor, size: int, *, per_frame: bool = False) -> torch.Tensor:
-    """Random size×size crops, one origin per sequence (or per frame), uniform over the image."""
+    """Random size×size crops, one origin per sequence (or per frame), uniform over the image
+    (docs/method.md §8.1)."""
     batch, length, height, width = images.shape[:4]
     shape = (batch, length) if per_frame else (batch, 1)
     top = torch.randint(0, height - size + 1, shape, device=images.device)
@@ -35,7 +36,8 @@ def random_crop(images: torch.Tensor, size: int, *, per_frame: bool = False) -> 
 
 
 def center_crop(images: torch.Tensor, size: int) -> torch.Tensor:
-    """The crop used for acting and evaluation. Works on any leading shape (..., H, W, C)."""
+    """The crop used for acting and evaluation (docs/method.md §8.2). Any leading shape
+    (..., H, W, C)."""
     top = (images.shape[-3] - size) // 2
     left = (images.shape[-2] - size) // 2
     return images[..., top : top + size, left : left + size, :]

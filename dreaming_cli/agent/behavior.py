@@ -1,13 +1,13 @@
-"""Behaviour learning of Dreamer v1 (SPEC §4), the same for every method.
+"""Behaviour learning of Dreamer v1 (docs/method.md §4), the same for every method.
 
 Imagine H steps with the actor from every (detached) posterior state, score them with the
 reward head and the value, and backpropagate the λ-return through the frozen world model.
 
-Two deviations from Dreamer v1, each off unless asked for (`behavior.actor_entropy`,
-`behavior.return_norm`): an entropy bonus on the squashed action distribution (DreamerV2/V3,
-SAC's estimator, tanh Jacobian included, so saturated actions are penalised), and DreamerV3's
-return scaling, which divides the returns by max(1, EMA of their 95th − 5th percentile) so that
-one entropy weight means the same on every task and action repeat.
+Two deviations from Dreamer v1 (docs/method.md §8.11), each off unless asked for
+(`behavior.actor_entropy`, `behavior.return_norm`): an entropy bonus on the squashed action
+distribution (DreamerV2/V3, SAC's estimator, tanh Jacobian included, so saturated actions are
+penalised), and DreamerV3's return scaling, which divides the returns by max(1, EMA of their
+95th − 5th percentile) so that one entropy weight means the same on every task and action repeat.
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Encoder, decoder, MLP heads and the actor's distribution (Dreamer v1 architectures, SPEC §2)."""
+"""Encoder, decoder, MLP heads and the actor's distribution (Dreamer v1 architectures, docs/method.md §2)."""
 from __future__ import annotations
 
 import math
@@ -14,7 +14,7 @@ def init_like_keras(module: nn.Module) -> None:
 
     The paper modified the official TensorFlow Dreamer, whose Keras layers start this way;
     PyTorch's default init leaves the conv features ~4× smaller, which stalls J_NCE at log N
-    for thousands of updates.
+    for thousands of updates (docs/method.md §8.7).
     """
     for m in module.modules():
         if isinstance(m, (nn.Linear, nn.Conv2d, nn.ConvTranspose2d)):
@@ -199,7 +199,7 @@ class Actor(nn.Module):
     def sample_mode(self, feat: torch.Tensor, samples: int = 100) -> torch.Tensor:
         """Dreamer v1's evaluation action (`SampleDist.mode`): of `samples` draws, the one the
         squashed density rates highest. Its tanh Jacobian favours draws near ±1, so while the
-        std is large this is a saturated action, not tanh(mean)."""
+        std is large this is a saturated action, not tanh(mean) (docs/method.md §8.10)."""
         dist = self(feat)
         draws = dist.sample((samples,))
         best = dist.log_prob(draws).argmax(0)

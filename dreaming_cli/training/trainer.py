@@ -29,7 +29,7 @@ from dreaming_cli.training.progress import SHORT, Progress
 from dreaming_cli.training.restore import checkpoint_matches
 from dreaming_cli.training.schedule import Counters, Schedule
 
-EVAL_SEED_OFFSET = 10_000
+EVAL_SEED_OFFSET = 10_000  # the evaluation env's seed is the run's + this (docs/method.md §8.14)
 
 
 class TrainingDiverged(UserError):

@@ -1,4 +1,4 @@
-"""Videos of a trained agent: policy rollouts and open-loop predictions (SPEC §6, the paper's Fig. 4).
+"""Videos of a trained agent: policy rollouts and open-loop predictions (docs/method.md §6, the paper's Fig. 4).
 
     frames.py           panel composition: upscaling, borders, labels, text bars
     font.py             a 5×7 bitmap font drawn with numpy

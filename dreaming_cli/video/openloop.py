@@ -1,4 +1,4 @@
-"""Open-loop prediction (SPEC §6, the paper's Fig. 4): filter a few frames, then dream the rest.
+"""Open-loop prediction (docs/method.md §6, the paper's Fig. 4): filter a few frames, then dream the rest.
 
 For one recorded episode (image[t], action[t] with action[t] the action that led INTO image[t]):
 

@@ -1,7 +1,8 @@
 """The `dreamer-nce` objective, Dreamer's contrastive one, paper eq. (5): J_NCE with a state model q(z | e), plus J_KL.
 
 logit[i, j] = log q(z_i | e_j) over all B·L embeddings of the batch; positives on the diagonal.
-No augmentation, no overshooting: the paper's `Dreamer w/ J_NCE` column (docs/method.md §3.9).
+No augmentation, no overshooting: the paper's `Dreamer w/ J_NCE` column (docs/method.md §3.9;
+the state model's architecture is this project's, §8.12).
 """
 from __future__ import annotations
 

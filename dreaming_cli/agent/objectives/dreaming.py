@@ -25,7 +25,8 @@ if TYPE_CHECKING:
 
 
 class LinearDynamics(nn.Module):
-    """z'_k = W_z z'_{k-1} + W_a a. W_z starts at the identity (paper silent: persistence prior)."""
+    """z'_k = W_z z'_{k-1} + W_a a (docs/method.md §3.4). W_z starts at the identity, a
+    persistence prior: the paper is silent (§8.3)."""
 
     def __init__(self, feat_dim: int, action_dim: int):
         super().__init__()
@@ -52,6 +53,7 @@ def nce_per_k(logits: torch.Tensor, horizon: int) -> torch.Tensor:
     """Row-wise softmax cross-entropy with positives on the diagonal -> (K+1,) mean CE per k.
 
     Row n = k·B + b of each anchor. −J_NCE_k is entry k. With all logits equal it is log N.
+    Every other entry of a row is a negative (docs/method.md §3.6, §8.4).
     """
     anchors, n, _ = logits.shape
     labels = torch.arange(n, device=logits.device).repeat(anchors)
@@ -106,7 +108,8 @@ class DreamingObjective(Objective):
 
     def _targets(self, world_model: WorldModel, images: torch.Tensor, embed: torch.Tensor) -> torch.Tensor:
         """e_t of preprocessor B. Without augmentation both preprocessors are the centre crop, so
-        the filter's embeddings are the targets: the same values and gradients as a second pass."""
+        the filter's embeddings are the targets: the same values and gradients as a second pass
+        (docs/method.md §8.8)."""
         if not (self.crop or self.jitter):
             return embed
         return world_model.encoder(self._view(images))

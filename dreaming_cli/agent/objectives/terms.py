@@ -38,7 +38,8 @@ def latent_overshooting(
 def overshooting_kls(
     post: State, rollouts: list[State], free_nats: float, *, first_distance: int = 1
 ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-    """J_KL_k for k ≥ 1: KL[sg(q(s_{t+d})) ‖ p_d(s_{t+d})], each with its own free nats.
+    """J_KL_k for k ≥ 1: KL[sg(q(s_{t+d})) ‖ p_d(s_{t+d})], each with its own free nats
+    (docs/method.md §3.7, §8.5).
 
     `rollouts[i]` is the d-step prediction with d = first_distance + i.
     """
