@@ -19,8 +19,8 @@ from dreaming_cli.replay import Replay
 from dreaming_cli.training.checkpoint import CheckpointDir, load_checkpoint
 from dreaming_cli.training.metrics import MetricsLogger, read_metrics
 from dreaming_cli.training.run_dir import RunDir
-from dreaming_cli.training.schedule import Counters, Schedule
-from dreaming_cli.training.trainer import Trainer
+from dreaming_cli.training.schedule import Schedule
+from dreaming_cli.training.trainer import Counters, Trainer
 
 FIXTURES = Path(__file__).parent / "fixtures" / "legacy"
 

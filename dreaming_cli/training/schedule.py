@@ -1,4 +1,4 @@
-"""When the training loop does what (docs/method.md §5), and where a run is in it."""
+"""When the training loop does what (docs/method.md §5)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -49,20 +49,3 @@ class Schedule:
         so a resumed run keeps the phase."""
         return update % self.probe_every == 0
 
-
-@dataclass
-class Counters:
-    """Where the run is; saved in every checkpoint."""
-
-    step: int = 0
-    episodes: int = 0
-    updates: int = 0
-    next_train: int = 0
-    next_eval: int = 0
-    next_checkpoint: int = 0
-    finished: bool = False
-
-    @classmethod
-    def start(cls, schedule: Schedule) -> "Counters":
-        return cls(next_train=schedule.prefill, next_eval=schedule.eval_every,
-                   next_checkpoint=schedule.checkpoint_every)

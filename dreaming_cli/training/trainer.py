@@ -27,13 +27,31 @@ from dreaming_cli.training.episode import agent_policy, evaluate, run_episode
 from dreaming_cli.training.metrics import MetricsLogger
 from dreaming_cli.training.progress import SHORT, Progress
 from dreaming_cli.training.restore import checkpoint_matches
-from dreaming_cli.training.schedule import Counters, Schedule
+from dreaming_cli.training.schedule import Schedule
 
 EVAL_SEED_OFFSET = 10_000  # the evaluation env's seed is the run's + this (docs/method.md §8.14)
 
 
 class TrainingDiverged(UserError):
     """A loss became NaN/inf; the last good checkpoint is left untouched."""
+
+
+@dataclass
+class Counters:
+    """Where the run is; saved in every checkpoint."""
+
+    step: int = 0
+    episodes: int = 0
+    updates: int = 0
+    next_train: int = 0
+    next_eval: int = 0
+    next_checkpoint: int = 0
+    finished: bool = False
+
+    @classmethod
+    def start(cls, schedule: Schedule) -> "Counters":
+        return cls(next_train=schedule.prefill, next_eval=schedule.eval_every,
+                   next_checkpoint=schedule.checkpoint_every)
 
 
 def robot_model(env: dm_env.Environment) -> str | None:
