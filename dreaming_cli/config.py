@@ -1,7 +1,8 @@
 """Typed configuration: dataclasses with a doc line per field, named presets, `--set` overrides.
 
-The `paper` preset is docs/method.md's defaults (the dataclass defaults). Other presets change only
-the fields they name. A run's merged config is saved in its run directory as `config.json`.
+The `paper` preset is the defaults of docs/method.md (the dataclass defaults). Other presets
+change only the fields they name. A run's merged config is saved in its run directory as
+`config.json`.
 """
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from dreaming_cli.agent.objectives import registry as objectives
-from dreaming_cli.envs import registry as tasks
+from dreaming_cli.envs import registry as task_suite
 from dreaming_cli.errors import ConfigError
 
 AUGMENTS = ("crop", "none", "jitter", "crop+jitter")
@@ -22,9 +23,9 @@ CONTRAST_DYNAMICS = ("linear", "shared")
 
 @dataclass
 class EnvConfig:
-    action_repeat: int = tasks.ACTION_REPEAT
+    action_repeat: int = task_suite.ACTION_REPEAT
     """Env steps per agent action; rewards are summed over the repeat."""
-    time_limit: int = tasks.TIME_LIMIT
+    time_limit: int = task_suite.TIME_LIMIT
     """Episode length in env steps."""
     fast_render: bool = False
     """Render without shadows and reflections (faster, but changes what the agent sees)."""
@@ -34,7 +35,7 @@ class EnvConfig:
 
 @dataclass
 class ModelConfig:
-    image_size: int = tasks.IMAGE_SIZE
+    image_size: int = task_suite.IMAGE_SIZE
     """Side of the square image the networks see (after cropping)."""
     cnn_depth: int = 32
     """Channel multiplier of the encoder and decoder (32·(1,2,4,8))."""
@@ -399,8 +400,8 @@ def validate(cfg: Config) -> None:
         (cfg.train.train_every > 0, "train.train_every must be positive"),
         (cfg.env.action_repeat > 0, "env.action_repeat must be positive"),
         (cfg.env.time_limit > 0, "env.time_limit must be positive"),
-        (cfg.model.image_size == tasks.IMAGE_SIZE,
-         f"model.image_size must be {tasks.IMAGE_SIZE} (the conv stack of docs/method.md §2)"),
+        (cfg.model.image_size == task_suite.IMAGE_SIZE,
+         f"model.image_size must be {task_suite.IMAGE_SIZE} (the conv stack of docs/method.md §2)"),
         (cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"),
          f"Unknown device '{cfg.device}'. Use cpu, cuda, cuda:N or auto"),
     ]
