@@ -47,6 +47,8 @@ from dm_control.suite import base
 from dm_control.utils import rewards
 from dm_env import specs
 
+from dreaming_cli.tasks import refuse_non_finite
+
 VERSION = "1.0"
 DESCRIPTION = "Insert a gripped 3x5 mm plug into a socket at a random position (0.5 mm clearance)"
 CAMERAS = ("closeup",)
@@ -115,6 +117,7 @@ class ConnectorInsert(base.Task):
         super().initialize_episode(physics)
 
     def before_step(self, action, physics):
+        refuse_non_finite("Connector-insert", action)  # a NaN would stay in the servo targets
         targets = physics.servo_targets() + MAX_STEP * np.clip(action, -1.0, 1.0)
         low, high = physics.model.actuator_ctrlrange.T
         physics.named.data.ctrl[list(_TOOL_JOINTS)] = np.clip(targets, low, high)

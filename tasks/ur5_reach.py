@@ -48,7 +48,7 @@ from dm_control.suite import base
 from dm_control.utils import rewards
 from dm_env import specs
 
-from dreaming_cli.tasks import ur5_model
+from dreaming_cli.tasks import refuse_non_finite, ur5_model
 
 VERSION = "1.0"
 DESCRIPTION = "UR5 arm brings its tool tip to a random goal; pixels: mean of front and side views"
@@ -146,6 +146,7 @@ class UR5Reach(base.Task):
         super().initialize_episode(physics)
 
     def before_step(self, action, physics):
+        refuse_non_finite("UR5-reach", action)  # a NaN would stay in the servo targets
         targets = physics.servo_targets() + MAX_JOINT_STEP * np.clip(action, -1.0, 1.0)
         low, high = self._home[:ACTION_DIM] + JOINT_RANGE.T
         physics.set_servo_targets(np.clip(targets, low, high))

@@ -230,7 +230,8 @@ def test_paper_task_runs_through_the_pipeline(name):
         assert (spec.minimum == -1).all() and (spec.maximum == 1).all()
         images, rewards = _rollout(env, info.action_dim)
         assert all(image.shape == (size, size, 3) and image.dtype == np.uint8 for image in images)
-        assert rewards[0] == 0.0 and all(isinstance(r, float) and 0 <= r <= 2 for r in rewards)
+        assert rewards[0] is None, "dm_env: a FIRST step has no reward"
+        assert all(isinstance(r, float) and 0 <= r <= 2 for r in rewards[1:])
     again, again_rewards = _rollout(make_env(name, seed=0, image_size=72), info.action_dim)
     assert again_rewards == rewards, "same seed, other rewards"
     assert all(np.array_equal(a, b) for a, b in zip(images, again, strict=True)), "other images"

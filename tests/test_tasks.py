@@ -116,6 +116,20 @@ def test_each_camera_renders_64x64_uint8_hwc(name):
         assert image.std() > 10  # a scene, not a blank frame
 
 
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_a_non_finite_action_is_refused_before_it_reaches_the_servo_targets(name):
+    """The bare task too (not only `make_env`): once a NaN sat in a servo target, every later
+    step failed with MuJoCo's PhysicsError until reset()."""
+    env = TASKS[name].make(random=0)
+    env.reset()
+    targets = env.physics.data.ctrl.copy()
+    for value in (np.nan, np.inf):
+        with pytest.raises(ValueError, match="refuses a non-finite action"):
+            env.step(np.array([0.0, value, 0.0]))
+    np.testing.assert_array_equal(env.physics.data.ctrl, targets)
+    assert env.step(np.full(3, 0.5)).mid()
+
+
 # --- UR5-reach -------------------------------------------------------------------------------
 
 

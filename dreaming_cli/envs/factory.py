@@ -9,14 +9,17 @@ import importlib
 from typing import Any
 
 import dm_env
+import numpy as np
 
 from dreaming_cli.envs import gl, registry
 from dreaming_cli.envs.wrappers import (
     ActionRepeat,
+    CheckActions,
     FloatRewards,
     NormalizeActions,
     Pixels,
     TimeLimit,
+    positive_int,
 )
 
 
@@ -31,7 +34,7 @@ def make_env(
     include_state: bool = False,
     task_kwargs: dict[str, Any] | None = None,
 ) -> dm_env.Environment:
-    """The task `name` behind the wrapper stack of `wrappers.py`.
+    """The task `name` behind the wrapper stack of `wrappers.py`: a dm_env-conformant env.
 
     seed: the task's random state (initial states, goals); same seed, same episodes.
     image_size: side of the square image, 64 for the agent, 72 when the agent random-crops.
@@ -40,15 +43,44 @@ def make_env(
     fast_render: no shadows or reflections; changes the images, so never for reported runs.
     include_state: also put the task's flat state vector in the observation, as "state".
     task_kwargs: extra keyword arguments of the task (e.g. robot="menagerie" for ur5-reach).
+
+    Nonsense arguments raise ValueError (or TypeError) before anything is built; a bad action
+    raises `wrappers.InvalidActionError` and leaves the env as it was.
     """
-    info = registry.resolve(name)
-    env = _load(info, seed, time_limit, dict(task_kwargs or {}))
+    if task_kwargs is not None and not isinstance(task_kwargs, dict):
+        raise TypeError(f"task_kwargs must be a dict, got {task_kwargs!r}")
+    positive_int("action repeat", action_repeat)
+    positive_int("time limit (env steps)", time_limit)
+    positive_int("image size", image_size)
+    info = _resolve(name)
+    env = _load(info, _seed(seed), time_limit, dict(task_kwargs or {}))
     env = TimeLimit(env, time_limit)
     env = ActionRepeat(env, action_repeat)
     env = Pixels(
         env, info.cameras, image_size, fast_render=fast_render, include_state=include_state
     )
-    return FloatRewards(NormalizeActions(env))
+    return CheckActions(FloatRewards(NormalizeActions(env)), info.name)
+
+
+def load_task(name: str, *, seed: int) -> dm_env.Environment:
+    """The bare task, for scripted policies and scores: its own action bounds, its true state
+    as the observation, nothing rendered, no action repeat; episodes of 1000 env steps (a DMC
+    task under `TimeLimit`, since lqr has no limit of its own)."""
+    info = _resolve(name)
+    env = _load(info, _seed(seed), registry.TIME_LIMIT, {})
+    return TimeLimit(env, registry.TIME_LIMIT) if info.suite == "dmc" else env
+
+
+def _resolve(name: Any) -> registry.TaskInfo:
+    if not isinstance(name, str):
+        raise TypeError(f"task name must be a string, got {name!r}")
+    return registry.resolve(name)
+
+
+def _seed(seed: Any) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
+        raise ValueError(f"seed must be an integer in [0, 2**32), got {seed!r}")
+    return int(seed)
 
 
 def _load(info: registry.TaskInfo, seed: int, time_limit: int, kwargs: dict[str, Any]):

@@ -13,6 +13,8 @@ the action repeat (2); an episode is 1000 env steps (500 agent steps) and ends w
 `truncated=True` (a time limit, not a terminal state; a LAST step with discount 0 would be
 `terminated`). `reset(seed=s)` reseeds the task's random state in place, so it gives the episodes
 `make_env(task, seed=s)` gives. `render()` is the pipeline's large view (256 px per camera).
+Bad actions and constructor arguments are refused as `make_env` refuses them; `step()` after the
+episode ended raises `gymnasium.error.ResetNeeded`.
 
 Importing this module registers the ids, which imports dm_control after choosing the headless GL
 backend as the CLI does (a `MUJOCO_GL` you set wins). Gymnasium ≥ 1.0 has no plugin entry
@@ -28,6 +30,7 @@ from gymnasium import spaces
 
 from dreaming_cli.envs import registry
 from dreaming_cli.envs.factory import make_env
+from dreaming_cli.envs.wrappers import positive_int
 
 NAMESPACE = "dreaming"
 
@@ -47,7 +50,8 @@ class DreamingEnv(gymnasium.Env):
                  fast_render: bool = False, render_size: int = 256, task_kwargs: dict[str, Any] | None = None):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.render_mode, self.render_size = render_mode, render_size
+        self.render_mode = render_mode
+        self.render_size = positive_int("render size", render_size)
         self._env = make_env(task, seed=0, action_repeat=action_repeat, image_size=image_size,
                              time_limit=time_limit, fast_render=fast_render, task_kwargs=task_kwargs)
         spec = self._env.action_spec()
@@ -55,7 +59,7 @@ class DreamingEnv(gymnasium.Env):
         self.observation_space = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
         control_dt = float(self._env.control_timestep()) * action_repeat
         self.metadata = {**self.metadata, "render_fps": round(1.0 / control_dt)}
-        self._needs_seed = True
+        self._needs_seed, self._ended = True, True
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -64,14 +68,17 @@ class DreamingEnv(gymnasium.Env):
             self._env.task.random.seed(task_seed)
             self._needs_seed = False
         time_step = self._env.reset()
-        return time_step.observation["image"], {"discount": time_step.discount}
+        self._ended = False
+        return time_step.observation["image"], {}
 
     def step(self, action):
-        time_step = self._env.step(np.asarray(action, np.float32))
-        last = time_step.last()
+        if self._ended:  # the dm_env below would silently start a new episode
+            raise gymnasium.error.ResetNeeded("step() after the episode ended: call reset() first")
+        time_step = self._env.step(action)  # refuses a bad action, as make_env's envs do
+        last = self._ended = time_step.last()
         terminated = bool(last and time_step.discount == 0.0)
         observation = time_step.observation["image"]
-        return observation, float(time_step.reward), terminated, bool(last and not terminated), \
+        return observation, time_step.reward, terminated, bool(last and not terminated), \
             {"discount": time_step.discount}
 
     def render(self):

@@ -3,9 +3,13 @@
 The pipeline `factory.make_env` stacks, innermost first:
 
     task env -> TimeLimit -> ActionRepeat -> Pixels -> NormalizeActions -> FloatRewards
+             -> CheckActions
 
 `TimeLimit` sits under `ActionRepeat` because it counts env steps, so an episode may end in the
 middle of a repeat; `Pixels` sits over it so that one frame is rendered per agent step.
+`CheckActions` is outermost, so a refused action touches nothing underneath. The stack keeps
+dm_env's contract (FIRST steps carry reward and discount None); the replay's 0 and 1 for them
+are `training.episode`'s business.
 Attributes a wrapper lacks (`physics`, `render`, `task`) are looked up on the env it wraps.
 """
 from __future__ import annotations
@@ -19,6 +23,13 @@ from dm_env import specs
 
 # dm_control reports an actuator without a control range as bounded by ±mujoco.mjMAXVAL.
 _UNBOUNDED = 1e10
+
+
+def positive_int(what: str, value: Any) -> int:
+    """`value` if it is an integer ≥ 1 (not a bool, not a float), else a ValueError naming `what`."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{what} must be a positive integer, got {value!r}")
+    return int(value)
 
 
 class Wrapper(dm_env.Environment):
@@ -54,9 +65,8 @@ class TimeLimit(Wrapper):
 
     def __init__(self, env: dm_env.Environment, env_steps: int):
         super().__init__(env)
-        if env_steps < 1:
-            raise ValueError(f"time limit must be at least 1 env step, got {env_steps}")
-        self._limit, self._steps, self._ended = env_steps, 0, True
+        self._limit = positive_int("time limit (env steps)", env_steps)
+        self._steps, self._ended = 0, True
 
     def reset(self) -> dm_env.TimeStep:
         self._steps, self._ended = 0, False
@@ -79,9 +89,7 @@ class ActionRepeat(Wrapper):
 
     def __init__(self, env: dm_env.Environment, repeat: int):
         super().__init__(env)
-        if repeat < 1:
-            raise ValueError(f"action repeat must be at least 1, got {repeat}")
-        self._repeat = repeat
+        self._repeat = positive_int("action repeat", repeat)
 
     def step(self, action: np.ndarray) -> dm_env.TimeStep:
         reward, discount = 0.0, 1.0
@@ -142,7 +150,8 @@ class Pixels(Wrapper):
         super().__init__(env)
         if not cameras:
             raise ValueError("Pixels needs at least one camera")
-        self._cameras, self._size, self._include_state = tuple(cameras), size, include_state
+        self._cameras, self._include_state = tuple(cameras), include_state
+        self._size = self._check_size("image size", size)
         self._flags = {"shadow": False, "reflection": False} if fast_render else None
         self._spec: dict[str, specs.Array] = {
             "image": specs.BoundedArray((size, size, 3), np.uint8, 0, 255, name="image")
@@ -163,8 +172,18 @@ class Pixels(Wrapper):
     def render(self, size: int = 256, *, blend: bool = False) -> np.ndarray:
         """A large view for videos, uint8 (size, size·n, 3): the n camera views side by side,
         or with `blend` their average (the agent's view, larger)."""
+        size = self._check_size("render size", size)
         views = [self._render_camera(camera, size) for camera in self._cameras]
         return _average(views) if blend else np.concatenate(views, axis=1)
+
+    def _check_size(self, what: str, size: Any) -> int:
+        """Refused here rather than as MuJoCo's error at the first render, after the episode began."""
+        size = positive_int(what, size)
+        visual = self._env.physics.model.vis.global_
+        if size > min(visual.offwidth, visual.offheight):
+            raise ValueError(f"{what} {size} exceeds the model's offscreen framebuffer "
+                             f"({visual.offwidth}×{visual.offheight})")
+        return size
 
     def _render_camera(self, camera: int | str, size: int) -> np.ndarray:
         return self._env.physics.render(
@@ -187,7 +206,8 @@ def _average(views: list[np.ndarray]) -> np.ndarray:
 
 
 class FloatRewards(Wrapper):
-    """Reward and discount always floats: 0.0 and 1.0 on FIRST, where dm_env has None."""
+    """Reward and discount Python floats on MID and LAST steps; None on FIRST, as dm_env requires
+    (code written against dm_env, its conformance tests and acme, relies on it)."""
 
     def reset(self) -> dm_env.TimeStep:
         return self._fill(self._env.reset())
@@ -198,6 +218,40 @@ class FloatRewards(Wrapper):
     @staticmethod
     def _fill(time_step: dm_env.TimeStep) -> dm_env.TimeStep:
         if time_step.first():
-            return time_step._replace(reward=0.0, discount=1.0)
+            return time_step._replace(reward=None, discount=None)
         reward, discount = float(time_step.reward), float(time_step.discount)
         return time_step._replace(reward=reward, discount=discount)
+
+
+class InvalidActionError(ValueError):
+    """An action the env refused; nothing was stepped, the env is as it was before the call."""
+
+
+class CheckActions(Wrapper):
+    """Refuses an action that is not numbers of the spec's exact shape, or not finite, before
+    anything underneath sees it. Numpy would broadcast a shape-(1,) or scalar action over every
+    dimension, and a NaN would reach the physics (the custom tasks keep it in their servo
+    targets). Finite values outside [-1, 1] pass: `NormalizeActions` clips them."""
+
+    def __init__(self, env: dm_env.Environment, name: str):
+        super().__init__(env)
+        self._name = name
+
+    def step(self, action: Any) -> dm_env.TimeStep:
+        return self._env.step(self._checked(action))
+
+    def _checked(self, action: Any) -> np.ndarray:
+        shape = self._env.action_spec().shape
+        refuse = f"Invalid action for {self._name}: expected finite numbers of shape {shape}, got"
+        try:
+            array = np.asarray(action)
+        except (TypeError, ValueError) as exc:  # ragged nesting: numpy cannot make an array
+            raise InvalidActionError(f"{refuse} {type(action).__name__} ({exc})") from None
+        if array.dtype.kind not in "iuf":
+            raise InvalidActionError(f"{refuse} {type(action).__name__} of dtype {array.dtype}")
+        if array.shape != shape:
+            raise InvalidActionError(f"{refuse} shape {array.shape}")
+        bad = np.flatnonzero(~np.isfinite(array))
+        if bad.size:
+            raise InvalidActionError(f"{refuse} {array.flat[bad[0]]} at index {bad[0]}")
+        return array

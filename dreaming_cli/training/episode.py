@@ -8,9 +8,15 @@ import numpy as np
 
 
 class EpisodeBuilder:
-    """Accumulates one episode in the replay's convention: action[t] led into image[t]."""
+    """Accumulates one episode in the replay's convention: action[t] led into image[t].
+
+    Entry 0 is the FIRST step: a zero action, reward 0 and discount 1 (dm_env gives None for
+    both, and the replay's arrays need numbers).
+    """
 
     def __init__(self, first: dm_env.TimeStep, action_dim: int):
+        if not first.first():
+            raise ValueError(f"an episode starts with a FIRST step, got {first.step_type}")
         self.images = [first.observation["image"]]
         self.actions = [np.zeros(action_dim, np.float32)]
         self.rewards = [0.0]
