@@ -62,11 +62,12 @@ def main(ctx: click.Context, debug: bool) -> None:
 
 
 def _register() -> None:
-    from dreaming_cli.commands import evaluate, tasks, train, video
+    from dreaming_cli.commands import config, evaluate, tasks, train, video
     from dreaming_cli.commands import plot, report, sweep
 
     main.add_command(tasks.tasks)
     main.add_command(train.train)
+    main.add_command(config.config)
     main.add_command(evaluate.eval_command)
     main.add_command(video.video)
     main.add_command(report.report)

@@ -5,9 +5,12 @@ the fields they name. A run's merged config is saved in its run directory as `co
 """
 from __future__ import annotations
 
+import ast
 import dataclasses
 import difflib
-import json
+import functools
+import inspect
+import sys
 import typing
 from dataclasses import dataclass, field
 from typing import Any
@@ -17,6 +20,7 @@ from dreaming_cli.errors import ConfigError
 METHODS = ("dreaming", "dreamer", "dreamer-nce")
 AUGMENTS = ("crop", "none", "jitter", "crop+jitter")
 CONTRAST_DYNAMICS = ("linear", "shared")
+MAX_SEED = 2**31 - 1
 
 
 @dataclass
@@ -379,6 +383,7 @@ def validate(cfg: Config) -> None:
         ),
         (obj.overshoot >= 0, "objective.overshoot must be ≥ 0"),
         (obj.probe_every > 0, "objective.probe_every must be positive"),
+        (0 <= cfg.seed <= MAX_SEED, f"seed must be in [0, {MAX_SEED}], got {cfg.seed}"),
         (cfg.train.steps > 0, f"train.steps must be positive, got {cfg.train.steps}"),
         (cfg.train.batch_size > 0, "train.batch_size must be positive"),
         (obj.kl_shift in (0, 1), "objective.kl_shift must be 0 (SPEC) or 1 (paper's indexing)"),
@@ -427,21 +432,10 @@ def from_dict(data: dict[str, Any]) -> Config:
     return cfg
 
 
-def describe_fields() -> list[tuple[str, str, str]]:
-    """(key, default, doc) for every field, read from the attribute docstrings in this file."""
-    import ast
-    import inspect
-
-    docs: dict[tuple[str, str], str] = {}
-    tree = ast.parse(inspect.getsource(__import__(__name__, fromlist=["x"])))
-    for node in tree.body:
-        if isinstance(node, ast.ClassDef):
-            body = node.body
-            for a, b in zip(body, body[1:]):
-                if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(
-                    getattr(b, "value", None), ast.Constant
-                ):
-                    docs[(node.name, a.target.id)] = str(b.value.value)
+def describe_fields(cfg: Config | None = None) -> list[tuple[str, Any, str]]:
+    """(key, value, doc) for every field of `cfg` (default: the defaults), keys spelled as
+    `--set` takes them, docs read from the attribute docstrings in this file, one line each."""
+    docs = _field_docs()
     rows = []
 
     def walk(obj: Any, prefix: str) -> None:
@@ -450,7 +444,20 @@ def describe_fields() -> list[tuple[str, str, str]]:
             if dataclasses.is_dataclass(value):
                 walk(value, f"{prefix}{f.name}.")
             else:
-                rows.append((prefix + f.name, json.dumps(value), docs.get((type(obj).__name__, f.name), "")))
+                rows.append((prefix + f.name, value, docs.get((type(obj).__name__, f.name), "")))
 
-    walk(Config(), "")
+    walk(Config() if cfg is None else cfg, "")
     return rows
+
+
+@functools.cache
+def _field_docs() -> dict[tuple[str, str], str]:
+    """(class name, field name) -> the string under the field, whitespace joined."""
+    docs = {}
+    for node in ast.parse(inspect.getsource(sys.modules[__name__])).body:
+        if isinstance(node, ast.ClassDef):
+            for a, b in zip(node.body, node.body[1:]):
+                if (isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr)
+                        and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str)):
+                    docs[(node.name, a.target.id)] = " ".join(b.value.value.split())
+    return docs

@@ -1,34 +1,54 @@
-"""Measure the random and oracle scores of the custom tasks (the numbers in docs/tasks.md).
+"""Scores of scripted policies on the bare tasks: the random and oracle numbers in docs/tasks.md.
 
-    python -m dreaming_cli.tasks.scores [--episodes 10]
+    dreaming tasks score ur5-reach --policy oracle --episodes 20
+    python -m dreaming_cli.tasks.scores [--episodes 10]     # the docs' table, both custom tasks
 
-Random: actions uniform in [-1, 1] each env step. Oracle: the task's `oracle_policy`. Each
-episode is 1000 env steps; episode i uses environment seed i, and the random policy its own
-generator seeded with i, so the numbers reproduce exactly.
+Random: actions uniform in the task's bounds each env step. Oracle: the custom task's
+`oracle_policy`, from the true state. Each episode is 1000 env steps of the bare task (no pixels,
+no action repeat); episode i uses environment seed `seed + i`, and the random policy its own
+generator seeded with the same number, so the numbers reproduce exactly.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 
 import numpy as np
 
+from dreaming_cli.envs import registry
+from dreaming_cli.envs.factory import load_task
 from dreaming_cli.envs.gl import select_gl_backend
+from dreaming_cli.errors import UserError
+
+POLICIES = ("random", "oracle")
 
 
-def episode_return(module, policy: str, seed: int) -> float:
-    env = module.make(random=seed)
-    action_spec = env.action_spec()
+def score(name: str, policy: str, *, episodes: int, seed: int = 0) -> list[float]:
+    """Returns of `episodes` episodes of `policy` on task `name` (see the module docstring)."""
+    info = registry.resolve(name)
+    if policy not in POLICIES:
+        raise UserError(f"Unknown policy {policy!r}. Policies: {', '.join(POLICIES)}")
+    if policy == "oracle" and info.suite != "custom":
+        raise UserError(f"{info.name} has no scripted oracle; ur5-reach and connector-insert have "
+                        "one. Use --policy random")
+    return [episode_return(info, policy, seed + i) for i in range(episodes)]
+
+
+def episode_return(info: registry.TaskInfo, policy: str, seed: int) -> float:
+    env = load_task(info.name, seed=seed)
+    spec = env.action_spec()
+    oracle = importlib.import_module(info.module).oracle_policy if policy == "oracle" else None
     rng = np.random.default_rng(seed)
     time_step, total = env.reset(), 0.0
     while not time_step.last():
-        if policy == "oracle":
-            action = module.oracle_policy(env.physics)
+        if oracle is not None:
+            action = oracle(env.physics)
         else:
-            action = rng.uniform(action_spec.minimum, action_spec.maximum, action_spec.shape)
+            action = rng.uniform(spec.minimum, spec.maximum, spec.shape)
         time_step = env.step(action)
         total += time_step.reward
-    return total
+    return float(total)
 
 
 def main(argv=None) -> None:
@@ -36,17 +56,16 @@ def main(argv=None) -> None:
     parser.add_argument("--episodes", type=int, default=10)
     args = parser.parse_args(argv)
     select_gl_backend()  # before dm_control is imported: its renderer fixes the backend
-    from dreaming_cli.tasks import TASKS
 
     print("| task | version | random | oracle |")
     print("|---|---|---|---|")
-    for name, module in TASKS.items():
+    for name in ("ur5-reach", "connector-insert"):
         cells = []
-        for policy in ("random", "oracle"):
-            returns = [episode_return(module, policy, seed) for seed in range(args.episodes)]
+        for policy in POLICIES:
+            returns = score(name, policy, episodes=args.episodes)
             cells.append(f"{np.mean(returns):.1f} ± {np.std(returns):.1f} "
                          f"(min {np.min(returns):.1f}, max {np.max(returns):.1f})")
-        print(f"| {name} | {module.VERSION} | {cells[0]} | {cells[1]} |")
+        print(f"| {name} | {registry.resolve(name).version} | {cells[0]} | {cells[1]} |")
 
 
 if __name__ == "__main__":

@@ -1,8 +1,9 @@
-"""`dreaming tasks list|show`, in-process through click and once through the installed script."""
+"""`dreaming tasks list|show|random|score`, in-process through click and once through the installed script."""
 from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -130,3 +131,43 @@ def test_random_baseline_is_reproducible_and_matches_a_hand_rollout(repeat):
     assert agent_steps == 1000 // repeat
     assert result["returns"] == [pytest.approx(total)]
     assert 0 < result["mean"] < 1000
+
+
+def test_score_runs_the_scripted_oracles_and_matches_a_hand_rollout(custom_tasks):
+    """`tasks score` is `oracle_policy` on the bare task, episode i on env seed S+i."""
+    import numpy as np
+
+    from dreaming_cli.tasks import ur5_reach
+
+    result = _invoke("tasks", "score", "ur5-reach", "--policy", "oracle", "--episodes", "1",
+                     "--seed", "4", "--json")
+    assert result.exit_code == 0, result.output
+    scored = json.loads(result.stdout)
+    env = ur5_reach.make(random=4)
+    time_step, total = env.reset(), 0.0
+    while not time_step.last():
+        time_step = env.step(ur5_reach.oracle_policy(env.physics))
+        total += time_step.reward
+    assert scored["returns"] == [pytest.approx(total)] and scored["seeds"] == [4, 4]
+    assert total > 800  # docs/tasks.md: 943 ± 22 over 20 seeds
+    inserted = _invoke("tasks", "score", "connector-insert", "--policy", "oracle", "--episodes", "1")
+    assert inserted.exit_code == 0, inserted.output
+    assert re.fullmatch(r"connector-insert: oracle policy (9[5-9]\d|1000)\.\d ± 0\.0 over 1 episode "
+                        r"\(seed 0, 1000 env steps each\)\n", inserted.stdout), inserted.stdout
+
+
+def test_score_random_is_reproducible_on_any_task():
+    args = ("tasks", "score", "cartpole-balance", "--episodes", "2", "--seed", "5", "--json")
+    first, again = _invoke(*args), _invoke(*args)
+    assert first.exit_code == 0, first.output
+    assert json.loads(first.stdout) == json.loads(again.stdout)
+    result = json.loads(first.stdout)
+    assert result["policy"] == "random" and result["seeds"] == [5, 6]
+    assert len(set(result["returns"])) == 2 and 0 < result["mean"] < 1000
+
+
+def test_score_refuses_an_oracle_a_task_does_not_have():
+    result = _invoke("tasks", "score", "cup-catch", "--policy", "oracle")
+    assert result.exit_code == 2
+    assert result.stderr == ("Error: cup-catch has no scripted oracle; ur5-reach and connector-insert "
+                             "have one. Use --policy random\n")

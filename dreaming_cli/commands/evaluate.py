@@ -6,13 +6,14 @@ from pathlib import Path
 
 import click
 
+from dreaming_cli.commands import SEED
 from dreaming_cli.errors import UserError
 
 
 @click.command("eval")
 @click.argument("checkpoint", type=click.Path(path_type=Path))
 @click.option("--episodes", type=int, default=10, show_default=True, help="Evaluation episodes.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the evaluation env.")
+@click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the evaluation env.")
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None, help="Also write the scores to this JSON file.")
 @click.option("--device", default="auto", show_default=True, help="cuda, cuda:N, cpu or auto.")
 def eval_command(checkpoint, episodes, seed, json_path, device):

@@ -1,4 +1,4 @@
-"""`dreaming tasks list` and `dreaming tasks show NAME`: the task suite, as a table or as JSON."""
+"""`dreaming tasks list|show|random|score`: the task suite as a table or JSON, and its reference scores."""
 from __future__ import annotations
 
 import dataclasses
@@ -11,6 +11,7 @@ from rich.measure import Measurement
 from rich.table import Table
 from rich.text import Text
 
+from dreaming_cli.commands import SEED
 from dreaming_cli.envs import registry
 
 IMAGE_SIZE = 64  # what the agent sees; stored at 72 and cropped when it augments (SPEC §3)
@@ -87,7 +88,7 @@ def _table(infos: list[registry.TaskInfo], show_all: bool) -> Table:
 @tasks.command("random")
 @click.argument("name")
 @click.option("--episodes", type=int, default=10, show_default=True, help="Episodes to average.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the env and the actions.")
+@click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the env and the actions.")
 @click.option("--action-repeat", type=int, default=2, show_default=True,
               help="Env steps per random action: the repeat of the runs it is compared with.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON object (for scripts).")
@@ -125,3 +126,40 @@ def random_score(name: str, episodes: int, seed: int, action_repeat: int, as_jso
     else:
         click.echo(f"{info.name}: uniform random policy {result['mean']:.1f} ± {result['std']:.1f} "
                    f"over {episodes} episodes (seed {seed}, action repeat {action_repeat})")
+
+
+@tasks.command("score")
+@click.argument("name")
+@click.option("--policy", type=click.Choice(["random", "oracle"]), default="random", show_default=True,
+              help="oracle: the scripted expert of ur5-reach and connector-insert (true state).")
+@click.option("--episodes", type=int, default=10, show_default=True, help="Episodes to average.")
+@click.option("--seed", type=SEED, default=0, show_default=True, help="Env seed of the first episode; episode i has seed S+i.")
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON object (for scripts).")
+def score_task(name: str, policy: str, episodes: int, seed: int, as_json: bool) -> None:
+    """Score a scripted policy on the bare task NAME: the reference scores of docs/tasks.md.
+
+    Episodes of 1000 env steps without pixels or action repeat; the random policy draws a new
+    action every env step. `tasks random` instead scores through the training pipeline.
+    """
+    import numpy as np
+
+    from dreaming_cli.envs import gl
+    from dreaming_cli.errors import UserError
+    from dreaming_cli.tasks.scores import score
+
+    if episodes <= 0:
+        raise UserError(f"--episodes must be positive, got {episodes}")
+    if not 0 <= seed <= 2**32 - episodes:
+        raise UserError(f"--seed must be in [0, 2**32 - episodes], got {seed}")
+    info = registry.resolve(name)
+    gl.select_gl_backend()
+    returns = score(info.name, policy, episodes=episodes, seed=seed)
+    result = {"task": info.name, "version": info.version, "policy": policy, "episodes": episodes,
+              "seeds": [seed, seed + episodes - 1], "returns": returns,
+              "mean": float(np.mean(returns)), "std": float(np.std(returns))}
+    if as_json:
+        click.echo(json.dumps(result, indent=2))
+    else:
+        seeds = f"seed {seed}" if episodes == 1 else f"seeds {seed}–{seed + episodes - 1}"
+        click.echo(f"{info.name}: {policy} policy {result['mean']:.1f} ± {result['std']:.1f} over "
+                   f"{episodes} episode{'s' * (episodes > 1)} ({seeds}, 1000 env steps each)")

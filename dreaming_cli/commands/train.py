@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from dreaming_cli.commands import SEED
 from dreaming_cli.config import (
     METHODS, PRESETS, Config, build_config, flatten, from_dict, parse_overrides, to_dict,
 )
@@ -31,16 +32,22 @@ def _check_same_run(saved: dict, new: dict, run_root: Path) -> None:
 @click.argument("task")
 @click.option("--method", type=click.Choice(METHODS), default=None, help="Representation objective (default: dreaming).")
 @click.option("--steps", type=int, default=None, help="Total env steps (action repeat included).")
-@click.option("--seed", type=int, default=None, help="Seed of env, networks and replay sampling.")
+@click.option("--seed", type=SEED, default=None, help="Seed of env, networks and replay sampling.")
 @click.option("--preset", type=click.Choice(list(PRESETS)), default="paper", show_default=True, help="Named config preset.")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override a config value, e.g. train.batch_size=16. Repeatable.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override a config value, e.g. train.batch_size=16 (every key: `dreaming config show`). Repeatable.")
 @click.option("--contrast-dynamics", type=click.Choice(["linear", "shared"]), default=None, help="Ablation: dynamics inside J_NCE_k.")
 @click.option("--augment", type=click.Choice(["crop", "none", "jitter", "crop+jitter"]), default=None, help="Ablation: image augmentation.")
 @click.option("--overshoot", type=int, default=None, help="Ablation: overshooting distance K.")
 @click.option("--logdir", type=click.Path(path_type=Path), default=None, help="Run directory (default runs/TASK/METHOD/seedS).")
 @click.option("--device", default=None, help="cuda, cuda:N, cpu or auto (default: CUDA when present).")
 def train(task, method, steps, seed, preset, overrides, contrast_dynamics, augment, overshoot, logdir, device):
-    """Train an agent on TASK (see `dreaming tasks list`)."""
+    """Train an agent on TASK (see `dreaming tasks list`).
+
+    Every config key --set takes, with its value under a preset and what it means:
+    `dreaming config show [--preset P] [--set KEY=VALUE]...`. On a CPU, a run of 1 000 updates
+    or more first measures one update and the collection speed and prints its estimated wall
+    clock; `--preset cpu` is the one that learns on a CPU within an hour.
+    """
     from dreaming_cli import fileio
     from dreaming_cli.envs import gl, registry
 

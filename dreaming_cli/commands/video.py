@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from dreaming_cli.commands import SEED
 from dreaming_cli.errors import UserError
 
 OPENLOOP_ONLY = ("context", "horizon", "fresh", "every", "sample", "probe_steps")
@@ -33,7 +34,7 @@ def _check(episodes: int, size: int, context: int, horizon: int, every: int, pro
 @click.option("--size", type=int, default=256, show_default=True, help="Side of each image panel, in pixels.")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="The .mp4 to write (default <run>/videos/{rollout,openloop}_step<N>.mp4).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the env and of the model's sampling.")
+@click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the env and of the model's sampling.")
 @click.option("--fps", type=float, default=None, help="Frames per second (default: real time; 10 with --openloop).")
 @click.option("--device", default="auto", show_default=True, help="cuda, cuda:N, cpu or auto.")
 @click.option("--openloop", is_flag=True, help="Open-loop prediction: truth, prediction, error (and a PNG strip).")

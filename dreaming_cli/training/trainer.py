@@ -157,7 +157,7 @@ class Trainer:
         logger = MetricsLogger(self.run.root)
         logger.truncate_after(
             c.step, keep=lambda row: final_saved or row["step"] < c.step or "final" not in row)
-        env = env_from_config(cfg, seed=cfg.seed * 1_000_003 + c.episodes)
+        env = env_from_config(cfg, seed=(cfg.seed * 1_000_003 + c.episodes) % 2**32)
         progress = Progress(total=cfg.train.steps, start=c.step, console=console)
         try:
             with progress:

@@ -1,0 +1,65 @@
+"""`dreaming config show`: every config key, its value under a preset and --set, its doc line."""
+from __future__ import annotations
+
+import json
+
+from click.testing import CliRunner
+
+from dreaming_cli.cli import main
+from dreaming_cli.config import Config, all_keys, build_config, flatten, set_value, to_dict
+
+
+def _invoke(*args: str):
+    return CliRunner().invoke(main, list(args))
+
+
+def test_every_key_is_one_line_with_its_value_and_doc():
+    result = _invoke("config", "show")
+    assert result.exit_code == 0, result.output
+    header, *lines = result.stdout.splitlines()
+    assert header == "# preset paper"
+    assert [line.split(" = ")[0] for line in lines] == all_keys()
+    docs = {line.split(" = ")[0]: line.split("  # ", 1)[1] for line in lines}
+    assert all(docs.values()), [key for key, doc in docs.items() if not doc]  # every field documented
+    assert docs["train.actor_warmup"].startswith("Updates at the start of a run that train the world model")
+    assert docs["objective.free_nats"] == "KL below this many nats is not penalised (per KL term)."
+    warmup = next(line for line in lines if line.startswith("train.actor_warmup = "))
+    assert warmup.split("  #")[0].rstrip() == "train.actor_warmup = 0"
+
+
+def test_a_preset_and_overrides_show_their_values_beside_the_defaults():
+    result = _invoke("config", "show", "--preset", "cpu", "--set", "train.batch_size=8",
+                     "--set", "objective.free_nats=1.5")
+    assert result.exit_code == 0, result.output
+    lines = {line.split(" = ")[0]: line for line in result.stdout.splitlines()[1:]}
+    assert result.stdout.startswith("# preset cpu --set train.batch_size=8 --set objective.free_nats=1.5\n")
+    assert lines["train.batch_size"].startswith("train.batch_size = 8 ")
+    assert lines["train.batch_size"].endswith(" [default 50]")
+    assert lines["env.action_repeat"].endswith(" [default 2]")  # the cpu preset's repeat 8
+    assert lines["objective.free_nats"].endswith(" [default 3.0]")
+    assert not lines["train.prefill"].endswith("]")  # the same as the default: no note
+
+
+def test_json_is_the_config_train_would_run_with():
+    args = ("--preset", "smoke", "--set", "train.steps=1000", "--set", "env.fast_render=false")
+    records = json.loads(_invoke("config", "show", *args, "--json").stdout)
+    assert [r["key"] for r in records] == all_keys()
+    rebuilt = Config()
+    for record in records:
+        set_value(rebuilt, record["key"], record["value"])
+    expected = build_config("smoke", {"train.steps": "1000", "env.fast_render": "false"})
+    assert to_dict(rebuilt) == to_dict(expected)
+    assert {r["key"]: r["default"] for r in records} == flatten(to_dict(Config()))
+
+
+def test_a_bad_override_is_one_line_and_exit_code_2():
+    result = _invoke("config", "show", "--set", "train.batchsize=8")
+    assert result.exit_code == 2
+    assert result.stderr.startswith("Error: Unknown config key 'train.batchsize'. Did you mean: train.batch_size?")
+    assert result.stderr.count("\n") == 1
+
+
+def test_train_help_points_to_config_show():
+    result = _invoke("train", "--help")
+    assert result.exit_code == 0
+    assert "dreaming config show" in " ".join(result.stdout.split())
