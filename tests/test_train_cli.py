@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -102,3 +103,31 @@ def test_pretrain_replaces_the_first_training_phase_as_in_dreamer_v1(tmp_path):
     Trainer(cfg, RunDir(tmp_path)).run_training()
     final = load_checkpoint(tmp_path / "checkpoints" / "latest.pt")
     assert final["counters"]["updates"] == 5 + 2 * 2
+
+
+def test_a_long_cpu_run_prints_its_estimate_before_the_first_episode(tmp_path):
+    """1 000 updates to go on the CPU: `train` times two and some env steps, prints the wall
+    clock, and its progress line has an ETA from the first episode on (not `?`)."""
+    run = tmp_path / "run"
+    args = ["train", "cartpole-balance", "--preset", "smoke", "--device", "cpu",
+            "--set", "train.pretrain=1000", "--set", "train.threads=1", "--logdir", str(run)]
+    proc = subprocess.Popen([sys.executable, "-m", "dreaming_cli", *args], text=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    lines, episodes_at_estimate = [], None
+    try:
+        for line in proc.stderr:
+            lines.append(line.rstrip("\n"))
+            if line.startswith("estimated wall clock: "):
+                episodes_at_estimate = list((run / "episodes").glob("*.npz"))
+            if line.startswith("step "):
+                break
+    finally:
+        proc.kill()
+        proc.wait()
+    text = "\n".join(lines)
+    assert episodes_at_estimate == [], text
+    assert re.search(r"^1 004 updates to go on the CPU: timing two, and 16 agent steps", text, re.M), text
+    # 200 + 200 env steps, and 100 for each of 2 periodic evaluations and the final one
+    assert re.search(r"^estimated wall clock: .+ = 1 004 updates × [\d.]+ m?s \(measured now\) \+ "
+                     r"700 env steps of collection and evaluation \([\d.]+ m?s\)$", text, re.M), text
+    assert re.match(r"step 100/400 +\d+ steps/s +eta \d", lines[-1]), text

@@ -6,6 +6,7 @@ replay keeps every finished episode on disk; metrics rows after the resumed step
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import dataclass, field
@@ -14,6 +15,7 @@ from pathlib import Path
 import dm_env
 import numpy as np
 import torch
+from rich.console import Console
 
 from dreaming_cli import fileio
 from dreaming_cli.agent.agent import Agent, NonFiniteLossError, build_agent
@@ -23,6 +25,7 @@ from dreaming_cli.envs.factory import make_env
 from dreaming_cli.errors import UserError
 from dreaming_cli.heap import retain_freed_memory
 from dreaming_cli.replay import Replay
+from dreaming_cli.training import cost
 from dreaming_cli.training.checkpoint import CheckpointDir, load_checkpoint, restore_rng_states, rng_states
 from dreaming_cli.training.episode import agent_policy, run_episode
 from dreaming_cli.training.metrics import MetricsLogger
@@ -31,6 +34,7 @@ from dreaming_cli.training.restore import checkpoint_matches
 from dreaming_cli.training.run_dir import RunDir
 
 EVAL_SEED_OFFSET = 10_000
+MEASURE_SEED_OFFSET = 20_000
 
 
 class TrainingDiverged(UserError):
@@ -157,17 +161,43 @@ class Trainer:
         logger = MetricsLogger(self.run.root)
         logger.truncate_after(
             c.step, keep=lambda row: final_saved or row["step"] < c.step or "final" not in row)
+        console = console or Console(stderr=True)
+
+        def remaining() -> cost.Work:
+            return cost.remaining_work(cfg.train, time_limit=cfg.env.time_limit, step=c.step,
+                                       updates=c.updates, finished=c.finished)
+
+        tracker = cost.CostTracker(self._measure(remaining(), console))
         env = env_from_config(cfg, seed=(cfg.seed * 1_000_003 + c.episodes) % 2**32)
-        progress = Progress(total=cfg.train.steps, start=c.step, console=console)
+        progress = Progress(total=cfg.train.steps, start=c.step, remaining=remaining,
+                            tracker=tracker, console=console)
         try:
             with progress:
                 while c.step < cfg.train.steps:
                     self._episode(env, logger, progress)
                 if not c.finished:
-                    self._final(logger)
+                    self._final(logger, progress)
         finally:
             logger.close()
         return c
+
+    def _measure(self, work: cost.Work, console: Console) -> cost.Rates | None:
+        """On the CPU, a run with `cost.MEASURE_MIN_UPDATES` or more to go first times one update
+        and a few env steps, and prints what the whole of it will cost."""
+        if not cost.should_measure(self.device, work):
+            return None
+        cfg, t = self.cfg, self.cfg.train
+        console.print(f"{cost.count(work.updates)} updates to go on the CPU: timing two, and "
+                      f"{2 * cost.MEASURE_AGENT_STEPS} agent steps ...", highlight=False, soft_wrap=True)
+        # A compiled update would time the compilation; the CPU runs faster without it anyway.
+        plain = dataclasses.replace(cfg, train=dataclasses.replace(t, compile=False))
+        rates = cost.measure(
+            lambda: build_agent(plain, action_dim=self.action_dim, device=self.device),
+            lambda: env_from_config(cfg, seed=cfg.seed + MEASURE_SEED_OFFSET),
+            batch_size=t.batch_size, seq_len=t.seq_len, action_repeat=cfg.env.action_repeat)
+        for line in cost.describe(work, rates):
+            console.print(line, highlight=False, soft_wrap=True)  # one line in a log too
+        return rates
 
     def _remove_stale_temp_files(self) -> None:
         """Temp files of a killed run, whatever their age: under the run's lock none is live.
@@ -189,10 +219,11 @@ class Trainer:
             return explore(time_step, first)
 
         def on_step(time_step, action):
+            random = c.step < cfg.train.prefill  # what `policy` decided on
             c.step += cfg.env.action_repeat
-            progress.advance(c.step)
+            progress.advance(c.step, random=random)
             if c.step >= c.next_train and self.replay.num_episodes:
-                self._train_phase()
+                progress.spent("update", *self._train_phase())
                 c.next_train += cfg.train.train_every
                 progress.update_info(self._info())
 
@@ -206,7 +237,7 @@ class Trainer:
                "perf/fps": fps, "train/updates": c.updates}
         row.update(self._flush_pending())
         if c.step >= c.next_eval:
-            row.update(self._evaluate(cfg.train.eval_episodes))
+            row.update(self._evaluate(cfg.train.eval_episodes, progress))
             while c.next_eval <= c.step:
                 c.next_eval += cfg.train.eval_every
         # The row before the episode file: a kill between them drops the row on resume (its step
@@ -219,16 +250,17 @@ class Trainer:
             while c.next_checkpoint <= c.step:
                 c.next_checkpoint += cfg.train.checkpoint_every
 
-    def _final(self, logger: MetricsLogger) -> None:
+    def _final(self, logger: MetricsLogger, progress: Progress) -> None:
         c = self.counters
         row = self._flush_pending()
-        row.update(self._evaluate(self.cfg.train.final_eval_episodes))
+        row.update(self._evaluate(self.cfg.train.final_eval_episodes, progress))
         row["final"] = 1.0
         logger.log(c.step, row)
         c.finished = True
         self.save()
 
-    def _train_phase(self) -> None:
+    def _train_phase(self) -> tuple[int, float]:
+        """One phase of updates; (how many, seconds)."""
         t = self.cfg.train
         first = self.counters.updates == 0 and t.pretrain > 0
         updates = t.pretrain if first else t.train_steps
@@ -246,9 +278,10 @@ class Trainer:
             self.counters.updates += 1
             for key, value in metrics.items():
                 self.pending.setdefault(key, []).append(value)
-        seconds = (time.perf_counter() - started) / updates
-        seconds_t = torch.tensor(seconds, device=self.device)  # stacked with the device's metrics
+        elapsed = time.perf_counter() - started
+        seconds_t = torch.tensor(elapsed / updates, device=self.device)  # stacked with the device's metrics
         self.pending.setdefault("perf/update_s", []).append(seconds_t)
+        return updates, elapsed
 
     def _flush_pending(self) -> dict[str, float]:
         """Means of the update metrics since the last row: one device sync per row."""
@@ -261,8 +294,10 @@ class Trainer:
         self.last.update(row)
         return row
 
-    def _evaluate(self, episodes: int) -> dict[str, float | list[float]]:
+    def _evaluate(self, episodes: int, progress: Progress) -> dict[str, float | list[float]]:
+        started = time.perf_counter()
         returns = evaluate(self.agent, self.eval_env, episodes)
+        progress.spent("policy", episodes * self.cfg.env.time_limit, time.perf_counter() - started)
         self.last["eval/return"] = float(np.mean(returns))
         return {"eval/return": float(np.mean(returns)), "eval/return_std": float(np.std(returns)),
                 "eval/returns": returns}

@@ -1,0 +1,204 @@
+"""What a run costs: the work its config schedules and the seconds each unit of it takes.
+
+The work is counted from the config (`remaining_work`): prefill env steps, env steps with the
+agent acting, evaluation env steps, updates. The seconds per unit come from a measurement before
+the run starts (`measure`: one update, a few env steps) and then from the run itself
+(`CostTracker`). The estimate `dreaming train` prints before a long CPU run and the progress
+bar's ETA are both `seconds(work, rates)`, so the updates count from the first env step on: the
+prefill's speed alone promised "33 h" for a paper-preset run whose updates take weeks.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import dm_env
+import numpy as np
+import torch
+
+from dreaming_cli.agent.agent import Agent
+from dreaming_cli.agent.world_model import Batch
+from dreaming_cli.config import TrainConfig
+from dreaming_cli.training.episode import Policy, agent_policy
+
+MEASURE_MIN_UPDATES = 1000
+"""On the CPU, a run with at least this many updates to go is measured before its first episode
+and its estimate printed. Shorter runs (the smoke preset, tests) start at once; their ETA shows
+once the run has timed an update and some env steps itself."""
+LONG_S = 6 * 3600.0
+"""An estimate above this suggests `--preset cpu`."""
+MEASURE_AGENT_STEPS = 8
+
+
+@dataclass(frozen=True)
+class Work:
+    """What a run has left to do."""
+
+    random_steps: int
+    """Env steps of the prefill (uniform random actions)."""
+    policy_steps: int
+    """Env steps of training episodes with the agent acting."""
+    eval_steps: int
+    """Env steps of evaluation episodes (the final ones included)."""
+    updates: int
+
+    @property
+    def env_steps(self) -> int:
+        return self.random_steps + self.policy_steps + self.eval_steps
+
+
+def scheduled_updates(t: TrainConfig) -> int:
+    """Updates of a whole run: a phase when the prefill ends, then one every `train_every` env
+    steps up to `steps`; the first phase has `pretrain` updates where that is set."""
+    if t.steps < t.prefill:
+        return 0
+    phases = (t.steps - t.prefill) // t.train_every + 1
+    return (t.pretrain or t.train_steps) + (phases - 1) * t.train_steps
+
+
+def remaining_work(t: TrainConfig, *, time_limit: int, step: int, updates: int,
+                   finished: bool = False) -> Work:
+    """The work left once a run of schedule `t` (episodes of `time_limit` env steps) is at env
+    step `step` with `updates` done."""
+    if finished:
+        return Work(0, 0, 0, 0)
+    evals = t.steps // t.eval_every - min(step, t.steps) // t.eval_every
+    eval_episodes = evals * t.eval_episodes + t.final_eval_episodes
+    return Work(
+        random_steps=max(0, min(t.prefill, t.steps) - step),
+        policy_steps=max(0, t.steps - max(step, t.prefill)),
+        eval_steps=eval_episodes * time_limit,
+        updates=max(0, scheduled_updates(t) - updates),
+    )
+
+
+@dataclass(frozen=True)
+class Rates:
+    """Seconds per unit of work; None where not known (yet)."""
+
+    random_step_s: float | None = None
+    policy_step_s: float | None = None
+    """Per env step with the agent acting: its forward pass, the env step, the render."""
+    update_s: float | None = None
+
+
+def seconds(work: Work, rates: Rates) -> float | None:
+    """Wall clock of `work` at `rates`; None while a rate that some of the work needs is unknown."""
+    terms = [(work.random_steps, rates.random_step_s),
+             (work.policy_steps + work.eval_steps, rates.policy_step_s),
+             (work.updates, rates.update_s)]
+    if any(count and rate is None for count, rate in terms):
+        return None
+    return float(sum(count * rate for count, rate in terms if count))
+
+
+class CostTracker:
+    """Rates from what this process has timed, each falling back on `prior` until timed."""
+
+    def __init__(self, prior: Rates | None = None):
+        self.prior = prior or Rates()
+        self._sums = {"random": [0.0, 0], "policy": [0.0, 0], "update": [0.0, 0]}
+
+    def add(self, kind: str, count: int, seconds: float) -> None:
+        """`count` env steps (kind random or policy) or updates took `seconds`."""
+        total = self._sums[kind]
+        total[0] += seconds
+        total[1] += count
+
+    def _rate(self, kind: str, prior: float | None) -> float | None:
+        spent, count = self._sums[kind]
+        return spent / count if count else prior
+
+    @property
+    def rates(self) -> Rates:
+        p = self.prior
+        return Rates(self._rate("random", p.random_step_s), self._rate("policy", p.policy_step_s),
+                     self._rate("update", p.update_s))
+
+
+def should_measure(device: torch.device, work: Work) -> bool:
+    return device.type == "cpu" and work.updates >= MEASURE_MIN_UPDATES
+
+
+def measure(agent_factory: Callable[[], Agent], env_factory: Callable[[], dm_env.Environment],
+            *, batch_size: int, seq_len: int, action_repeat: int) -> Rates:
+    """The second of two updates of a fresh agent on a synthetic batch of the run's size (its
+    cost does not depend on the pixels; the first pays for first-time allocations, and the
+    probe decoder's turn, which comes every `probe_every` updates), then `MEASURE_AGENT_STEPS`
+    steps of a fresh env with random actions and as many with the agent acting. Inside
+    `fork_rng`, on an agent and an env of their own: the run's parameters and random streams are
+    untouched, and it trains as if unmeasured."""
+    with torch.random.fork_rng(devices=[]):
+        agent, env = agent_factory(), env_factory()
+        spec = env.action_spec()
+        size = env.observation_spec()["image"].shape[0]
+        update_s = _time_update(agent, _synthetic_batch(batch_size, seq_len, size, spec.shape[0]))
+        rng = np.random.default_rng(0)
+        random_s = _time_steps(env, lambda ts, first: rng.uniform(-1, 1, spec.shape).astype(np.float32))
+        policy_s = _time_steps(env, agent_policy(agent, explore=True))
+        env.close()
+    per_env_step = 1.0 / (MEASURE_AGENT_STEPS * action_repeat)
+    return Rates(random_s * per_env_step, policy_s * per_env_step, update_s)
+
+
+def _synthetic_batch(batch: int, length: int, size: int, action_dim: int) -> dict:
+    rng = np.random.default_rng(0)
+    return {"image": rng.integers(0, 256, (batch, length, size, size, 3), np.uint8),
+            "action": rng.uniform(-1, 1, (batch, length, action_dim)).astype(np.float32),
+            "reward": rng.uniform(0, 1, (batch, length)).astype(np.float32)}
+
+
+def _time_update(agent: Agent, data: dict) -> float:
+    batch = Batch.from_numpy(data, agent.device)
+    agent.update(batch)  # warm-up, not timed
+    started = time.perf_counter()
+    agent.update(batch)
+    return time.perf_counter() - started
+
+
+def _time_steps(env: dm_env.Environment, policy: Policy) -> float:
+    """Seconds of `MEASURE_AGENT_STEPS` agent steps after a reset (not timed)."""
+    time_step, first = env.reset(), True
+    started = time.perf_counter()
+    for _ in range(MEASURE_AGENT_STEPS):
+        time_step = env.step(policy(time_step, first))
+        first = False
+        if time_step.last():
+            time_step, first = env.reset(), True
+    return time.perf_counter() - started
+
+
+def describe(work: Work, rates: Rates) -> list[str]:
+    """The lines `dreaming train` prints before a measured run (every rate known)."""
+    updates_s = work.updates * rates.update_s
+    collection_s = seconds(dataclasses.replace(work, updates=0), rates)
+    total = updates_s + collection_s
+    lines = [f"estimated wall clock: {duration(total)} = {count(work.updates)} updates × "
+             f"{duration(rates.update_s)} (measured now) + {count(work.env_steps)} env steps "
+             f"of collection and evaluation ({duration(collection_s)})"]
+    if total > LONG_S:
+        lines.append("that is long for a CPU: `--preset cpu` learns on 2 CPU cores within an hour "
+                     "(docs/results.md); the paper's preset is meant for a GPU")
+    return lines
+
+
+def count(n: int) -> str:
+    return f"{n:,}".replace(",", " ")
+
+
+def duration(s: float | None) -> str:
+    """3.2 ms, 9.8 s, 12 min, 5 h 03 min, 2.5 days, 23 days; `?` for None."""
+    if s is None:
+        return "?"
+    if s < 1:
+        return f"{s * 1000:.1f} ms"
+    if s < 60:
+        return f"{s:.1f} s"
+    if s < 3600:
+        return f"{s / 60:.0f} min"
+    if s < 48 * 3600:
+        return f"{int(s // 3600)} h {int(s % 3600 // 60):02d} min"
+    days = s / 86400
+    return f"{days:.1f} days" if days < 10 else f"{days:.0f} days"
