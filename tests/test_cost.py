@@ -91,7 +91,7 @@ def test_measuring_leaves_the_runs_random_streams_alone():
 
 def test_a_measured_run_trains_as_an_unmeasured_one(tmp_path, monkeypatch):
     """Same config, measured or not: the same updates, the same parameters."""
-    cfg = build_config("smoke", {"train.steps": 300})
+    cfg = build_config("smoke", {"train.steps": 200})  # the prefill and one phase of updates
     Trainer(cfg, RunDir(tmp_path / "plain")).run_training(Console(file=io.StringIO()))
     monkeypatch.setattr(cost, "MEASURE_MIN_UPDATES", 1)
     out = io.StringIO()
@@ -100,7 +100,7 @@ def test_a_measured_run_trains_as_an_unmeasured_one(tmp_path, monkeypatch):
     plain, measured = (load_checkpoint(tmp_path / name / "checkpoints" / "latest.pt")
                        for name in ("plain", "measured"))
     assert plain["counters"] == measured["counters"]
-    assert measured["counters"]["updates"] == cost.scheduled_updates(cfg.train) == 4
+    assert measured["counters"]["updates"] == cost.scheduled_updates(cfg.train) == 2
     for key, value in plain["agent"].items():
         assert torch.equal(value, measured["agent"][key]), key
     assert trainer.MEASURE_SEED_OFFSET != trainer.EVAL_SEED_OFFSET

@@ -19,8 +19,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dreaming_cli.config import build_config
 from dreaming_cli.training.checkpoint import load_checkpoint
 from dreaming_cli.training.metrics import read_metrics
+from dreaming_cli.training.run_dir import RunDir
+from dreaming_cli.training.trainer import Trainer
 
 STEPS = 600
 # Episodes of 100 env steps (50 agent steps), a checkpoint after each, updates from step 200 on in
@@ -279,3 +282,26 @@ def test_disk_full_mid_run_keeps_what_was_written(small_disk, tmp_path):
     assert state["episodes"].items() <= final["episodes"].items()
     latest = load_checkpoint(run / "checkpoints" / "latest.pt")["counters"]
     assert latest["finished"] and latest["step"] == 300
+
+
+# --------------------------------------------------------- a kill between an episode and its checkpoint
+def test_resume_past_the_checkpoint_keeps_the_schedule_of_a_run_left_alone(tmp_path):
+    """Killed after episode 2's file, before its checkpoint: the resumed run keeps episode 2 and
+    its evaluation row, redoes neither, and ends with the counters of the run left alone (the
+    crash soak, benchmarks/soak.py, found the checkpoint schedule one period behind)."""
+    # smoke: episodes of 100 env steps, an evaluation at 200; a checkpoint after every episode
+    cfg = build_config("smoke", {"train.steps": 300, "train.checkpoint_every": 100})
+    alone, killed = tmp_path / "alone", tmp_path / "killed"
+    Trainer(cfg, RunDir(alone)).run_training()
+    shutil.copytree(alone, killed)
+    for name in ("checkpoints/step_000000200.pt", "checkpoints/step_000000300.pt",
+                 "checkpoints/latest.pt", "episodes/000002-50.npz"):
+        (killed / name).unlink()
+    lines = (killed / "metrics.jsonl").read_text().splitlines(keepends=True)
+    (killed / "metrics.jsonl").write_text("".join(lines[:2]))  # the rows of episodes 1 and 2
+    Trainer(cfg, RunDir(killed)).run_training()
+    counters = [load_checkpoint(run / "checkpoints" / "latest.pt")["counters"] for run in (alone, killed)]
+    assert counters[1] == counters[0]
+    evals = [[row["step"] for row in read_metrics(run / "metrics.jsonl") if "eval/return" in row]
+             for run in (alone, killed)]
+    assert evals[1] == evals[0] == [200, 300]  # the periodic one at 200, the final one

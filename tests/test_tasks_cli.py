@@ -166,8 +166,13 @@ def test_score_random_is_reproducible_on_any_task():
     assert len(set(result["returns"])) == 2 and 0 < result["mean"] < 1000
 
 
-def test_score_refuses_an_oracle_a_task_does_not_have():
-    result = _invoke("tasks", "score", "cup-catch", "--policy", "oracle")
+@pytest.mark.parametrize("args, message", [
+    (("cup-catch", "--policy", "oracle"),
+     "cup-catch has no scripted oracle; ur5-reach and connector-insert have one. Use --policy random"),
+    (("ur5-reach", "--episodes", "0"), "--episodes must be positive, got 0"),
+    (("ur5-reach", "--seed", "-2"), "Invalid value for '--seed': -2 is not in the range 0<=x<=2147483647."),
+])
+def test_score_refuses_bad_input_in_one_line(args, message):
+    result = _invoke("tasks", "score", *args)
     assert result.exit_code == 2
-    assert result.stderr == ("Error: cup-catch has no scripted oracle; ur5-reach and connector-insert "
-                             "have one. Use --policy random\n")
+    assert result.stderr.startswith(f"Error: {message}") and result.stderr.count("\n") == 1

@@ -155,6 +155,8 @@ class Trainer:
         # Episodes finished after the checkpoint are kept, and the step counter follows them.
         c.step = max(c.step, self.replay.num_steps * cfg.env.action_repeat)
         c.episodes = max(c.episodes, self.replay.num_episodes)
+        # An evaluation due at a kept episode ran: its row, written before the episode file, stays.
+        c.next_eval = _past(c.next_eval, c.step, cfg.train.eval_every)
         c.finished = c.finished and c.step >= cfg.train.steps  # a larger --steps extends the run
         # Rows after the resumed step are redone; so is a final row whose checkpoint a kill lost.
         final_saved = restored_finished and restored_step == c.step
@@ -238,17 +240,16 @@ class Trainer:
         row.update(self._flush_pending())
         if c.step >= c.next_eval:
             row.update(self._evaluate(cfg.train.eval_episodes, progress))
-            while c.next_eval <= c.step:
-                c.next_eval += cfg.train.eval_every
+            c.next_eval = _past(c.next_eval, c.step, cfg.train.eval_every)
         # The row before the episode file: a kill between them drops the row on resume (its step
         # is past the episodes on disk) rather than keeping an episode without its row.
         logger.log(c.step, row)
         self.replay.add_episode(episode.finish())
         progress.update_info(self._info())
-        if c.step >= c.next_checkpoint and c.step < cfg.train.steps:
-            self.save()
-            while c.next_checkpoint <= c.step:
-                c.next_checkpoint += cfg.train.checkpoint_every
+        if c.step >= c.next_checkpoint:  # the checkpoint holds the next one due, not its own step
+            c.next_checkpoint = _past(c.next_checkpoint, c.step, cfg.train.checkpoint_every)
+            if c.step < cfg.train.steps:  # the last one comes with the final evaluation
+                self.save()
 
     def _final(self, logger: MetricsLogger, progress: Progress) -> None:
         c = self.counters
@@ -305,6 +306,13 @@ class Trainer:
     def _info(self) -> dict[str, float]:
         keys = ("train/return", "eval/return", "loss/model", "loss/nce_0", "loss/image", "loss/actor")
         return {k: self.last[k] for k in keys if k in self.last}
+
+
+def _past(due: int, step: int, every: int) -> int:
+    """`due` moved on by whole periods `every` until it lies after `step`."""
+    while due <= step:
+        due += every
+    return due
 
 
 def save_config(cfg: Config, run: RunDir) -> None:
