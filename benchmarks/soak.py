@@ -3,15 +3,15 @@ resumed after each kill, then compared with the same run left alone.
 
     python -m benchmarks.soak [--kills 20] [--seed 0] [--steps 3000] [--root DIR] [--json FILE]
 
-After every kill, what is on disk reads back (episodes as the replay loads them, checkpoints as
-`dreaming eval` does, metrics lines; only hidden temp files and a torn last metrics line may be
-half-written), every episode of before the kill is still there byte for byte, and the run's
+After every kill, what is on disk reads back (episodes with `allow_pickle=False`, their keys and
+lengths checked; checkpoints as `dreaming eval` loads them; metrics lines; only hidden temp files
+and a torn last metrics line may be half-written), every episode of before the kill is still there byte for byte, and the run's
 frontier (env steps in checkpoints or episodes) never went back. After the last resume, against
 the run left alone: the same episode files, one metrics row per episode at strictly increasing
-steps, evaluations at the same steps, one final row at the last step, every checkpoint loadable, no temp file left, the same
-final counters. The kill moments are drawn from `--seed` (`_kill_moment`): every fifth in the
-startup, the others at a random moment of an episode in the i-th slice of the run, so they
-spread over the whole run and over collection, updates and writes.
+steps, evaluations at the same steps, one final row at the last step, every checkpoint loadable,
+no temp file left, the same final counters. The kill moments are drawn from `--seed`
+(`_kill_moment`): every fifth in the startup, the others at a random moment of an episode in the
+i-th slice of the run, so they spread over the whole run and over collection, updates and writes.
 
 Not a test (minutes on one core); tests/test_soak.py checks that its checks catch what they
 should. The figures of the last run are in docs/runs_and_safety.md.
@@ -34,6 +34,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from dreaming_cli.training.checkpoint import load_checkpoint
+from dreaming_cli.training.metrics import read_metrics
 
 TRAIN = [
     "train", "cartpole-balance", "--preset", "smoke",
@@ -76,9 +79,6 @@ def _sha256(path: Path) -> str:
 
 
 def snapshot(run: Path) -> Snapshot:
-    from dreaming_cli.training.checkpoint import load_checkpoint
-    from dreaming_cli.training.metrics import read_metrics
-
     snap = Snapshot()
     if not run.exists():
         return snap

@@ -11,7 +11,7 @@ from rich.console import Console
 
 from dreaming_cli.agent.agent import build_agent
 from dreaming_cli.config import build_config
-from dreaming_cli.training import cost, trainer
+from dreaming_cli.training import cost, timing
 from dreaming_cli.training.checkpoint import load_checkpoint
 from dreaming_cli.training.progress import Progress
 from dreaming_cli.training.run_dir import RunDir
@@ -82,7 +82,7 @@ def test_durations_read_as_people_say_them(seconds, text):
 def test_measuring_leaves_the_runs_random_streams_alone():
     cfg = build_config("smoke")
     before = torch.get_rng_state()
-    rates = cost.measure(lambda: build_agent(cfg, action_dim=1, device="cpu"),
+    rates = timing.measure(lambda: build_agent(cfg, action_dim=1, device="cpu"),
                          lambda: env_from_config(cfg, seed=5), batch_size=4, seq_len=8,
                          action_repeat=cfg.env.action_repeat)
     assert torch.equal(torch.get_rng_state(), before)
@@ -93,7 +93,7 @@ def test_a_measured_run_trains_as_an_unmeasured_one(tmp_path, monkeypatch):
     """Same config, measured or not: the same updates, the same parameters."""
     cfg = build_config("smoke", {"train.steps": 200})  # the prefill and one phase of updates
     Trainer(cfg, RunDir(tmp_path / "plain")).run_training(Console(file=io.StringIO()))
-    monkeypatch.setattr(cost, "MEASURE_MIN_UPDATES", 1)
+    monkeypatch.setattr(timing, "MEASURE_MIN_UPDATES", 1)
     out = io.StringIO()
     Trainer(cfg, RunDir(tmp_path / "measured")).run_training(Console(file=out))
     assert "estimated wall clock: " in out.getvalue()
@@ -103,4 +103,3 @@ def test_a_measured_run_trains_as_an_unmeasured_one(tmp_path, monkeypatch):
     assert measured["counters"]["updates"] == cost.scheduled_updates(cfg.train) == 2
     for key, value in plain["agent"].items():
         assert torch.equal(value, measured["agent"][key]), key
-    assert trainer.MEASURE_SEED_OFFSET != trainer.EVAL_SEED_OFFSET

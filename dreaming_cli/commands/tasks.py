@@ -133,7 +133,8 @@ def random_score(name: str, episodes: int, seed: int, action_repeat: int, as_jso
 @click.option("--policy", type=click.Choice(["random", "oracle"]), default="random", show_default=True,
               help="oracle: the scripted expert of ur5-reach and connector-insert (true state).")
 @click.option("--episodes", type=int, default=10, show_default=True, help="Episodes to average.")
-@click.option("--seed", type=SEED, default=0, show_default=True, help="Env seed of the first episode; episode i has seed S+i.")
+@click.option("--seed", type=SEED, default=0, show_default=True,
+              help="Env seed of the first episode; episode i has seed S+i.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON object (for scripts).")
 def score_task(name: str, policy: str, episodes: int, seed: int, as_json: bool) -> None:
     """Score a scripted policy on the bare task NAME: the reference scores of docs/tasks.md.

@@ -34,7 +34,8 @@ def _check_same_run(saved: dict, new: dict, run_root: Path) -> None:
 @click.option("--steps", type=int, default=None, help="Total env steps (action repeat included).")
 @click.option("--seed", type=SEED, default=None, help="Seed of env, networks and replay sampling.")
 @click.option("--preset", type=click.Choice(list(PRESETS)), default="paper", show_default=True, help="Named config preset.")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override a config value, e.g. train.batch_size=16 (every key: `dreaming config show`). Repeatable.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Override a config value, e.g. train.batch_size=16 (every key: `dreaming config show`). Repeatable.")
 @click.option("--contrast-dynamics", type=click.Choice(["linear", "shared"]), default=None, help="Ablation: dynamics inside J_NCE_k.")
 @click.option("--augment", type=click.Choice(["crop", "none", "jitter", "crop+jitter"]), default=None, help="Ablation: image augmentation.")
 @click.option("--overshoot", type=int, default=None, help="Ablation: overshooting distance K.")

@@ -25,7 +25,7 @@ from dreaming_cli.envs.factory import make_env
 from dreaming_cli.errors import UserError
 from dreaming_cli.heap import retain_freed_memory
 from dreaming_cli.replay import Replay
-from dreaming_cli.training import cost
+from dreaming_cli.training import cost, timing
 from dreaming_cli.training.checkpoint import CheckpointDir, load_checkpoint, restore_rng_states, rng_states
 from dreaming_cli.training.episode import agent_policy, run_episode
 from dreaming_cli.training.metrics import MetricsLogger
@@ -184,16 +184,16 @@ class Trainer:
         return c
 
     def _measure(self, work: cost.Work, console: Console) -> cost.Rates | None:
-        """On the CPU, a run with `cost.MEASURE_MIN_UPDATES` or more to go first times one update
-        and a few env steps, and prints what the whole of it will cost."""
-        if not cost.should_measure(self.device, work):
+        """On the CPU, a run with `timing.MEASURE_MIN_UPDATES` or more to go first times an
+        update and a few env steps (`timing.measure`), and prints what the whole of it will cost."""
+        if not timing.should_measure(self.device, work):
             return None
         cfg, t = self.cfg, self.cfg.train
         console.print(f"{cost.count(work.updates)} updates to go on the CPU: timing two, and "
-                      f"{2 * cost.MEASURE_AGENT_STEPS} agent steps ...", highlight=False, soft_wrap=True)
+                      f"{2 * timing.AGENT_STEPS} agent steps ...", highlight=False, soft_wrap=True)
         # A compiled update would time the compilation; the CPU runs faster without it anyway.
         plain = dataclasses.replace(cfg, train=dataclasses.replace(t, compile=False))
-        rates = cost.measure(
+        rates = timing.measure(
             lambda: build_agent(plain, action_dim=self.action_dim, device=self.device),
             lambda: env_from_config(cfg, seed=cfg.seed + MEASURE_SEED_OFFSET),
             batch_size=t.batch_size, seq_len=t.seq_len, action_repeat=cfg.env.action_repeat)
