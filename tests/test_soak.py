@@ -5,13 +5,18 @@ from __future__ import annotations
 import json
 import random
 import shutil
+import sys
+from pathlib import Path
 
 import pytest
 
-from benchmarks import soak
 from dreaming_cli.config import build_config
 from dreaming_cli.training.run_dir import RunDir
 from dreaming_cli.training.trainer import Trainer
+
+# benchmarks/ is not installed; appended, so the installed dreaming_cli still comes first
+sys.path.append(str(Path(__file__).resolve().parents[1]))
+from benchmarks import soak  # noqa: E402
 
 STEPS = 200
 
