@@ -6,8 +6,12 @@ change only the fields they name. A run's merged config is saved in its run dire
 """
 from __future__ import annotations
 
+import ast
 import dataclasses
 import difflib
+import functools
+import inspect
+import sys
 import typing
 from dataclasses import dataclass, field
 from typing import Any
@@ -19,6 +23,7 @@ from dreaming_cli.errors import ConfigError
 AUGMENTS = ("crop", "none", "jitter", "crop+jitter")
 EVAL_ACTIONS = ("mean", "sample-mode")
 CONTRAST_DYNAMICS = ("linear", "shared")
+MAX_SEED = 2**31 - 1
 
 
 @dataclass
@@ -392,12 +397,21 @@ def validate(cfg: Config) -> None:
         (cfg.train.eval_action in EVAL_ACTIONS,
          f"Unknown train.eval_action '{cfg.train.eval_action}'. Choices: {', '.join(EVAL_ACTIONS)}"),
         (obj.probe_every > 0, "objective.probe_every must be positive"),
+        (0 <= cfg.seed <= MAX_SEED, f"seed must be in [0, {MAX_SEED}], got {cfg.seed}"),
         (cfg.train.steps > 0, f"train.steps must be positive, got {cfg.train.steps}"),
         (cfg.train.batch_size > 0, "train.batch_size must be positive"),
         (obj.kl_shift in (0, 1), "objective.kl_shift must be 0 (docs/method.md §8.5) or 1 (the paper's indexing)"),
         (cfg.train.seq_len > obj.overshoot + obj.kl_shift,
          "train.seq_len must exceed objective.overshoot + objective.kl_shift"),
         (cfg.train.train_every > 0, "train.train_every must be positive"),
+        (cfg.train.eval_every > 0, "train.eval_every must be positive"),
+        (cfg.train.checkpoint_every > 0, "train.checkpoint_every must be positive"),
+        (cfg.train.train_steps > 0, "train.train_steps must be positive"),
+        (min(cfg.train.eval_episodes, cfg.train.final_eval_episodes) > 0,
+         "train.eval_episodes and train.final_eval_episodes must be positive"),
+        (min(cfg.train.prefill, cfg.train.pretrain, cfg.train.actor_warmup,
+             cfg.train.keep_checkpoints) >= 0,
+         "train.prefill, pretrain, actor_warmup and keep_checkpoints must be ≥ 0"),
         (cfg.env.action_repeat > 0, "env.action_repeat must be positive"),
         (cfg.env.time_limit > 0, "env.time_limit must be positive"),
         (cfg.model.image_size == task_suite.IMAGE_SIZE,
@@ -440,3 +454,33 @@ def from_dict(data: dict[str, Any]) -> Config:
     validate(cfg)
     return cfg
 
+
+def describe_fields(cfg: Config | None = None) -> list[tuple[str, Any, str]]:
+    """(key, value, doc) for every field of `cfg` (default: the defaults), keys spelled as
+    `--set` takes them, docs read from the attribute docstrings in this file, one line each."""
+    docs = _field_docs()
+    rows = []
+
+    def walk(obj: Any, prefix: str) -> None:
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if dataclasses.is_dataclass(value):
+                walk(value, f"{prefix}{f.name}.")
+            else:
+                rows.append((prefix + f.name, value, docs.get((type(obj).__name__, f.name), "")))
+
+    walk(Config() if cfg is None else cfg, "")
+    return rows
+
+
+@functools.cache
+def _field_docs() -> dict[tuple[str, str], str]:
+    """(class name, field name) -> the string under the field, whitespace joined."""
+    docs = {}
+    for node in ast.parse(inspect.getsource(sys.modules[__name__])).body:
+        if isinstance(node, ast.ClassDef):
+            for a, b in zip(node.body, node.body[1:]):
+                if (isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr)
+                        and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str)):
+                    docs[(node.name, a.target.id)] = " ".join(b.value.value.split())
+    return docs

@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 import click
 
 from dreaming_cli.agent.objectives import registry as objectives
+from dreaming_cli.commands import SEED
 from dreaming_cli.config import (
     PRESETS, Config, build_config, flatten, from_dict, parse_overrides, to_dict,
 )
@@ -39,9 +40,10 @@ def _check_same_run(saved: dict, new: dict, run_root: Path) -> None:
 @click.argument("task")
 @click.option("--method", type=click.Choice(objectives.names()), default=None, help=f"Representation objective (default: {objectives.DEFAULT}).")
 @click.option("--steps", type=int, default=None, help="Total env steps (action repeat included).")
-@click.option("--seed", type=int, default=None, help="Seed of env, networks and replay sampling.")
+@click.option("--seed", type=SEED, default=None, help="Seed of env, networks and replay sampling.")
 @click.option("--preset", type=click.Choice(list(PRESETS)), default="paper", show_default=True, help="Named config preset.")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override a config value, e.g. train.batch_size=16. Repeatable.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Override a config value, e.g. train.batch_size=16 (every key: `dreaming config show`). Repeatable.")
 @click.option("--contrast-dynamics", type=click.Choice(["linear", "shared"]), default=None, help="Ablation: dynamics inside J_NCE_k.")
 @click.option("--augment", type=click.Choice(["crop", "none", "jitter", "crop+jitter"]), default=None, help="Ablation: image augmentation.")
 @click.option("--overshoot", type=int, default=None, help="Ablation: overshooting distance K.")
@@ -103,7 +105,41 @@ def built_trainer(cfg: Config, run: RunDir) -> Iterator[Trainer]:
             replay=Replay(run.episodes, action_dim=action_dim),
             checkpoints=CheckpointDir(run.checkpoints, keep=cfg.train.keep_checkpoints or None),
             logger=logger, schedule=Schedule.from_config(cfg), seed=cfg.seed,
-            metadata={"config": to_dict(cfg), "action_dim": action_dim})
+            metadata={"config": to_dict(cfg), "action_dim": action_dim},
+            measure=cost_measurer(cfg, device, action_dim))
+
+
+MEASURE_SEED_OFFSET = 20_000
+"""The env that times collection before a run has the run's seed + this: none of the run's own."""
+
+
+def cost_measurer(cfg: Config, device, action_dim: int):
+    """What `Trainer.measure` calls before the first episode: on the CPU, a run with
+    `timing.MEASURE_MIN_UPDATES` or more to go times two updates and a few env steps on an agent
+    and an env of its own, and prints what the whole of it will cost."""
+    import dataclasses
+
+    from dreaming_cli.agent.build import build_agent
+    from dreaming_cli.envs.from_config import env_from_config
+    from dreaming_cli.training import cost, timing
+
+    def measure(work: cost.Work, console) -> cost.Rates | None:
+        if not timing.should_measure(device, work):
+            return None
+        t = cfg.train
+        console.print(f"{cost.count(work.updates)} updates to go on the CPU: timing two, and "
+                      f"{2 * timing.AGENT_STEPS} agent steps ...", highlight=False, soft_wrap=True)
+        # A compiled update would time the compilation; the CPU runs faster without it anyway.
+        plain = dataclasses.replace(cfg, train=dataclasses.replace(t, compile=False))
+        rates = timing.measure(
+            lambda: build_agent(plain, action_dim=action_dim, device=device),
+            lambda: env_from_config(cfg, seed=cfg.seed + MEASURE_SEED_OFFSET),
+            batch_size=t.batch_size, seq_len=t.seq_len, action_repeat=cfg.env.action_repeat)
+        for line in cost.describe(work, rates):
+            console.print(line, highlight=False, soft_wrap=True)  # one line in a log too
+        return rates
+
+    return measure
 
 
 def save_config(cfg: Config, run: RunDir) -> None:

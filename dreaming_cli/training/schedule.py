@@ -24,6 +24,8 @@ class Schedule:
     eval_episodes: int
     final_eval_episodes: int
     checkpoint_every: int
+    time_limit: int
+    """Env steps of an episode (evaluation episodes included)."""
 
     @classmethod
     def from_config(cls, cfg: Config) -> "Schedule":
@@ -33,7 +35,8 @@ class Schedule:
             pretrain=t.pretrain, actor_warmup=t.actor_warmup, probe_every=cfg.objective.probe_every,
             batch_size=t.batch_size, seq_len=t.seq_len, action_repeat=cfg.env.action_repeat,
             eval_every=t.eval_every, eval_episodes=t.eval_episodes,
-            final_eval_episodes=t.final_eval_episodes, checkpoint_every=t.checkpoint_every)
+            final_eval_episodes=t.final_eval_episodes, checkpoint_every=t.checkpoint_every,
+            time_limit=cfg.env.time_limit)
 
     def phase_updates(self, updates_done: int) -> int:
         """Updates of the training phase that starts after `updates_done` updates: `pretrain` for

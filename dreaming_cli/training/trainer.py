@@ -17,11 +17,13 @@ from typing import Any
 import dm_env
 import numpy as np
 import torch
+from rich.console import Console
 
 from dreaming_cli.agent.agent import Agent, NonFiniteLossError
 from dreaming_cli.agent.batch import Batch
 from dreaming_cli.errors import UserError
 from dreaming_cli.replay import Replay
+from dreaming_cli.training import cost
 from dreaming_cli.training.checkpoint import CheckpointDir, load_checkpoint, restore_rng_states, rng_states
 from dreaming_cli.training.episode import agent_policy, evaluate, run_episode
 from dreaming_cli.training.metrics import MetricsLogger
@@ -73,6 +75,9 @@ class Trainer:
     """Of the prefill actions and the replay sampling (numpy), and of the envs."""
     metadata: dict[str, Any] = field(default_factory=dict)
     """Plain values saved in every checkpoint beside the loop's own state (the config, ...)."""
+    measure: Callable[[cost.Work, Console], cost.Rates | None] | None = None
+    """Times the run before its first episode (and says what it will cost), or returns None
+    where it decides not to; None: never measured, the ETA comes from the run's own timings."""
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng(self.seed)
@@ -126,17 +131,26 @@ class Trainer:
         # Episodes finished after the checkpoint are kept, and the step counter follows them.
         c.step = max(c.step, self.replay.num_steps * s.action_repeat)
         c.episodes = max(c.episodes, self.replay.num_episodes)
+        # An evaluation due at a kept episode ran: its row, written before the episode file, stays.
+        c.next_eval = _past(c.next_eval, c.step, s.eval_every)
         c.finished = c.finished and c.step >= s.steps  # a larger --steps extends the run
         # Rows after the resumed step are redone; so is a final row whose checkpoint a kill lost.
         final_saved = restored_finished and restored_step == c.step
         self.logger.truncate_after(
             c.step, keep=lambda row: final_saved or row["step"] < c.step or "final" not in row)
-        env = self.make_env(self.seed * 1_000_003 + c.episodes)
-        with Progress(total=s.steps, start=c.step, console=console) as progress:
+        console = console or Console(stderr=True)
+
+        def remaining() -> cost.Work:
+            return cost.remaining_work(s, step=c.step, updates=c.updates, finished=c.finished)
+
+        rates = self.measure(remaining(), console) if self.measure is not None else None
+        env = self.make_env((self.seed * 1_000_003 + c.episodes) % 2**32)
+        with Progress(total=s.steps, start=c.step, remaining=remaining,
+                      tracker=cost.CostTracker(rates), console=console) as progress:
             while c.step < s.steps:
                 self._episode(env, progress)
             if not c.finished:
-                self._final()
+                self._final(progress)
         return c
 
     def _episode(self, env: dm_env.Environment, progress: Progress) -> None:
@@ -150,10 +164,11 @@ class Trainer:
             return explore(time_step, first)
 
         def on_step(time_step, action):
+            random = c.step < s.prefill  # what `policy` decided on
             c.step += s.action_repeat
-            progress.advance(c.step)
+            progress.advance(c.step, random=random)
             if c.step >= c.next_train and self.replay.num_episodes:
-                self._train_phase()
+                progress.spent("update", *self._train_phase())
                 c.next_train += s.train_every
                 progress.update_info(self._info())
 
@@ -167,29 +182,29 @@ class Trainer:
                "perf/fps": fps, "train/updates": c.updates}
         row.update(self._flush_pending())
         if c.step >= c.next_eval:
-            row.update(self._evaluate(s.eval_episodes))
-            while c.next_eval <= c.step:
-                c.next_eval += s.eval_every
+            row.update(self._evaluate(s.eval_episodes, progress))
+            c.next_eval = _past(c.next_eval, c.step, s.eval_every)
         # The row before the episode file: a kill between them drops the row on resume (its step
         # is past the episodes on disk) rather than keeping an episode without its row.
         self.logger.log(c.step, row)
         self.replay.add_episode(episode.finish())
         progress.update_info(self._info())
-        if c.step >= c.next_checkpoint and c.step < s.steps:
-            self.save()
-            while c.next_checkpoint <= c.step:
-                c.next_checkpoint += s.checkpoint_every
+        if c.step >= c.next_checkpoint:  # the checkpoint holds the next one due, not its own step
+            c.next_checkpoint = _past(c.next_checkpoint, c.step, s.checkpoint_every)
+            if c.step < s.steps:  # the last one comes with the final evaluation
+                self.save()
 
-    def _final(self) -> None:
+    def _final(self, progress: Progress) -> None:
         c = self.counters
         row = self._flush_pending()
-        row.update(self._evaluate(self.schedule.final_eval_episodes))
+        row.update(self._evaluate(self.schedule.final_eval_episodes, progress))
         row["final"] = 1.0
         self.logger.log(c.step, row)
         c.finished = True
         self.save()
 
-    def _train_phase(self) -> None:
+    def _train_phase(self) -> tuple[int, float]:
+        """One phase of updates; (how many, seconds)."""
         s, c = self.schedule, self.counters
         updates = s.phase_updates(c.updates)
         started = time.perf_counter()
@@ -207,9 +222,10 @@ class Trainer:
             c.updates += 1
             for key, value in metrics.items():
                 self.pending.setdefault(key, []).append(value)
-        seconds = (time.perf_counter() - started) / updates
-        seconds_t = torch.tensor(seconds, device=self.agent.device)  # stacked with the metrics
+        elapsed = time.perf_counter() - started
+        seconds_t = torch.tensor(elapsed / updates, device=self.agent.device)  # stacked with the metrics
         self.pending.setdefault("perf/update_s", []).append(seconds_t)
+        return updates, elapsed
 
     def _flush_pending(self) -> dict[str, float]:
         """Means of the update metrics since the last row: one device sync per row."""
@@ -222,8 +238,10 @@ class Trainer:
         self.last.update(row)
         return row
 
-    def _evaluate(self, episodes: int) -> dict[str, float | list[float]]:
+    def _evaluate(self, episodes: int, progress: Progress) -> dict[str, float | list[float]]:
+        started = time.perf_counter()
         returns = evaluate(self.agent, self.eval_env, episodes)
+        progress.spent("policy", episodes * self.schedule.time_limit, time.perf_counter() - started)
         self.last["eval/return"] = float(np.mean(returns))
         return {"eval/return": float(np.mean(returns)), "eval/return_std": float(np.std(returns)),
                 "eval/returns": returns}
@@ -231,3 +249,10 @@ class Trainer:
     def _info(self) -> dict[str, float]:
         """The values the progress line shows."""
         return {k: self.last[k] for k in SHORT if k in self.last}
+
+
+def _past(due: int, step: int, every: int) -> int:
+    """`due` moved on by whole periods `every` until it lies after `step`."""
+    while due <= step:
+        due += every
+    return due
