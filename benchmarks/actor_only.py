@@ -1,0 +1,83 @@
+"""What the actor learns on a frozen world model, under an entropy weight and an initial std.
+
+    python -m benchmarks.actor_only CKPT --entropy 1e-2 --init-std 1 [--updates 300] [--seed 0]
+
+From a checkpoint (best one taken before the actor trained: its model and value have learned,
+the actor is as initialised), a fresh actor with the given `model.actor_init_std` and
+`behavior.actor_entropy` (return scaling on) trains for `--updates` updates with the world model
+frozen and the value learning, on batches of the run's own replay (the episodes the checkpoint
+had seen). Every 50 updates: the actor's std (pre-tanh), mean |action|, the fraction of
+saturated actions (|a| > 0.99), the entropy estimate and the imagined return. If the actions
+it settles on do not depend on the regulariser, the model, not the actor, decides the policy.
+A diagnostic of docs/results.md.
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dreaming_cli.agent.batch import Batch
+from dreaming_cli.agent.behavior import frozen
+from dreaming_cli.agent.build import build_agent
+from dreaming_cli.config import from_dict
+from dreaming_cli.replay import Replay
+from dreaming_cli.training.checkpoint import load_checkpoint
+
+
+def replay_as_seen(checkpoint: Path, episodes: int, action_dim: int) -> Replay:
+    """The first `episodes` episode files of the checkpoint's run, in a folder of their own."""
+    folder = Path(tempfile.mkdtemp(prefix="actor_only_"))
+    for path in sorted((checkpoint.parents[1] / "episodes").glob("*.npz"))[:episodes]:
+        shutil.copy(path, folder)
+    replay = Replay(folder, action_dim=action_dim)
+    replay.load()
+    return replay
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("checkpoint", type=Path)
+    parser.add_argument("--entropy", type=float, required=True)
+    parser.add_argument("--init-std", type=float, required=True)
+    parser.add_argument("--updates", type=int, default=300)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    ckpt = load_checkpoint(args.checkpoint)
+    config = ckpt["config"]
+    config["behavior"].update(actor_entropy=args.entropy, return_norm=True)
+    config["model"]["actor_init_std"] = args.init_std
+    cfg = from_dict(config)
+    torch.manual_seed(args.seed)
+    agent = build_agent(cfg, action_dim=int(ckpt["action_dim"]), device="cpu")
+    kept = {k: v for k, v in ckpt["agent"].items()
+            if not k.startswith("behavior.actor.") and "return_scale" not in k}
+    agent.load_state_dict(kept, strict=False)  # the run's model and value, a fresh actor
+    replay = replay_as_seen(args.checkpoint, int(ckpt["counters"]["episodes"]), int(ckpt["action_dim"]))
+    rng, t = np.random.default_rng(args.seed), cfg.train
+    rssm, reward = agent.world_model.rssm, agent.world_model.reward
+    for update in range(args.updates + 1):
+        batch = Batch.from_numpy(replay.sample(t.batch_size, t.seq_len, rng), "cpu")
+        with torch.no_grad():
+            post = agent.objective.loss(agent.world_model, batch).post
+        start = post.map(lambda x: x.reshape(-1, x.shape[-1]))
+        with frozen(agent.world_model, agent.behavior.value):
+            imagined = agent.behavior.actor_loss(rssm, reward, start)
+        agent._step("actor", imagined.loss)
+        agent._step("value", agent.behavior.value_loss(imagined.feat, imagined.returns, imagined.weight))
+        if update % 50 == 0:
+            m = {k: float(v) for k, v in imagined.metrics.items()}
+            std = float(agent._action_std(imagined.feat.detach()))
+            print(f"entropy {args.entropy:g} init std {args.init_std:g} update {update:4d}: std {std:.3f} "
+                  f"|a| {m['imagine/action_abs']:.2f} saturated {m['imagine/action_saturated']:.2f} "
+                  f"entropy est. {m.get('imagine/entropy', float('nan')):.2f} "
+                  f"imagined return {float(imagined.returns.mean()):.1f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
