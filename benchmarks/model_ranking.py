@@ -8,7 +8,8 @@ steps (constant −1, 0, +1, three uniform random) are played there; the model r
 sequences from its posterior at that step (prior + reward head). Both returns are discounted
 with the run's γ. A model that can guide an actor ranks the sequences as the env does; the
 Spearman correlation per state and how often the model's best is the env's best say whether it
-does. A diagnostic of docs/results.md (the cartpole-balance and reacher-easy failures).
+does; the reward head on the visited posterior states, against the rewards the env gave, says
+whether the model sees reward where there is none. A diagnostic of docs/results.md (the cartpole-balance and reacher-easy failures).
 """
 from __future__ import annotations
 
@@ -85,7 +86,7 @@ def main() -> None:
     env, probe = env_from_config(cfg, seed=args.seed), env_from_config(cfg, seed=args.seed + 1)
     action_dim = env.action_spec().shape[0]
     plays = sequences(horizon, action_dim, np.random.default_rng(0))
-    truths, models = [], []
+    truths, models, rewards = [], [], []
     for episode in range(args.episodes):
         time_step, state, t = env.reset(), None, 0
         while not time_step.last() and t <= args.until:
@@ -96,6 +97,8 @@ def main() -> None:
                 embed = agent.world_model.encoder(agent.objective.act_view(image))
                 latent, _ = agent.world_model.rssm.obs_step(state.latent, state.action, embed)
                 action = agent.behavior.actor.mode(latent.feat)
+                if t > 0:  # the reward head where the last step led, beside the reward it got
+                    rewards.append((float(agent.world_model.reward(latent.feat)), float(time_step.reward)))
             if t % args.every == 0:
                 snapshot = bare(env).physics.get_state().copy()
                 truth = [true_return(probe, snapshot, a, repeat, gamma) for a in plays.values()]
@@ -108,6 +111,9 @@ def main() -> None:
             time_step = env.step(action.numpy()[0])
             t += 1
     truth, model = np.array(truths), np.array(models)
+    predicted, actual = np.array(rewards).T
+    print(f"reward head on the visited posterior states: mean {predicted.mean():.2f} per agent step, "
+          f"the env's {actual.mean():.2f} (mean |error| {np.abs(predicted - actual).mean():.2f})")
     rho = [spearman(a, b) for a, b in zip(truth, model)]
     print(f"states probed: {len(rho)}; Spearman rank correlation, model vs env, mean {np.nanmean(rho):.2f} "
           f"(per state {np.round(rho, 2).tolist()}); the model's best is the env's best in "
