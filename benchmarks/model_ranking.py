@@ -43,11 +43,26 @@ def sequences(horizon: int, action_dim: int, rng: np.random.Generator) -> dict[s
     return out
 
 
-def true_return(probe, physics_state: np.ndarray, actions: np.ndarray, repeat: int, gamma: float) -> float:
+MODEL_FIELDS = ("body_pos", "body_quat", "geom_pos", "geom_quat", "site_pos", "site_quat")
+"""What tasks randomise in the model itself at reset (reacher's target, ...), copied with the state."""
+
+
+def copy_scene(source, probe) -> None:
+    """The probe env's physics made the source's: the state, the mocap bodies, and the model
+    fields a task's reset may have moved."""
+    src, dst = bare(source).physics, bare(probe).physics
+    for name in MODEL_FIELDS:
+        getattr(dst.model, name)[:] = getattr(src.model, name)
+    with dst.reset_context():
+        dst.set_state(src.get_state())
+        dst.data.mocap_pos[:] = src.data.mocap_pos
+        dst.data.mocap_quat[:] = src.data.mocap_quat
+
+
+def true_return(env, probe, actions: np.ndarray, repeat: int, gamma: float) -> float:
     probe.reset()
+    copy_scene(env, probe)
     raw = bare(probe)
-    with raw.physics.reset_context():
-        raw.physics.set_state(physics_state)
     total = 0.0
     for k, action in enumerate(actions):
         total += gamma ** k * sum((raw.step(action).reward or 0.0) for _ in range(repeat))
@@ -100,8 +115,7 @@ def main() -> None:
                 if t > 0:  # the reward head where the last step led, beside the reward it got
                     rewards.append((float(agent.world_model.reward(latent.feat)), float(time_step.reward)))
             if t % args.every == 0:
-                snapshot = bare(env).physics.get_state().copy()
-                truth = [true_return(probe, snapshot, a, repeat, gamma) for a in plays.values()]
+                truth = [true_return(env, probe, a, repeat, gamma) for a in plays.values()]
                 model = [model_return(agent, latent, a, gamma) for a in plays.values()]
                 truths.append(truth)
                 models.append(model)
