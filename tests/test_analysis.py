@@ -253,3 +253,11 @@ def test_columns_are_labelled_by_what_differs(tmp_path):
     assert [c.label for c in columns] == [
         "Dreaming", "Dreaming (shared)", "Dreaming (augment=none)", "Dreaming (K=1)", "Dreaming (K=5)",
         "Dreamer w/ J_likelihood", "Dreamer w/ J_NCE", "Dreamer w/ J_NCE (batch_size=8)"]
+
+
+def test_a_tie_between_two_non_default_values_labels_both_sides(tmp_path):
+    fake_run(tmp_path, "a", **{"behavior.actor_entropy": 3e-4})
+    fake_run(tmp_path, "b", **{"behavior.actor_entropy": 1e-2})
+    records, _ = runs_module.load_runs([tmp_path])
+    assert sorted(r.label for r in records) == [
+        "Dreaming (actor_entropy=0.0003)", "Dreaming (actor_entropy=0.01)"]

@@ -269,8 +269,10 @@ def label_runs(records: list[RunRecord]) -> list[RunRecord]:
             reference[key] = json.dumps(defaults[key])
             continue
         counts = Counter(value(r, key) for r in records if relevant(r, key))
-        if counts:  # the most common value; a tie goes to the default
-            reference[key] = max(counts, key=lambda v: (counts[v], v == json.dumps(defaults.get(key)), v))
+        if counts:  # the most common value; a tie, to the default (so every side of it is labelled)
+            top = max(counts.values())
+            leaders = [v for v, n in counts.items() if n == top]
+            reference[key] = leaders[0] if len(leaders) == 1 else json.dumps(defaults.get(key))
     order = [*ABLATION_KEYS, *(k for k in keys if k not in ABLATION_KEYS)]
     labelled = []
     for record in records:
