@@ -9,6 +9,7 @@ its Agg canvas directly (no pyplot, no global backend switch).
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -119,7 +120,8 @@ def learning_curves(records: Sequence[RunRecord], *, band: str = "std",
         for index in range(len(tasks), task_rows * ncols):
             axes[m * task_rows + index // ncols][index % ncols].set_visible(False)
     title = "Evaluation return" if list(metrics) == [EVAL_RETURN] else ", ".join(metrics)
-    fig.suptitle(f"{title} ({_BAND_TEXT[band]})", fontsize=12)
+    # ~11 characters per inch at 12 pt: a long title wraps rather than running off a narrow figure
+    fig.suptitle(textwrap.fill(f"{title} ({_BAND_TEXT[band]})", width=int(11 * width)), fontsize=12)
     fig.legend(list(handles.values()), list(handles), loc="outside lower center",
                ncols=min(per_row, len(handles)), fontsize=10, frameon=False)
     return fig
