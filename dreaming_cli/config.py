@@ -24,6 +24,8 @@ AUGMENTS = ("crop", "none", "jitter", "crop+jitter")
 EVAL_ACTIONS = ("mean", "sample-mode")
 CONTRAST_DYNAMICS = ("linear", "shared")
 MAX_SEED = 2**31 - 1
+MAX_ENVS = 256
+"""`train.envs` above this is a typo: each env is a process."""
 
 
 @dataclass
@@ -188,6 +190,10 @@ class TrainConfig:
     """bf16 autocast for the update (CUDA, or CPUs with bf16 matrix units such as AMX)."""
     threads: int = 0
     """torch intra-op threads (0: torch's default)."""
+    envs: int = 1
+    """Envs stepped together, each in a worker process of its own (its own GL context and seed),
+    the policy acting on all N observations at once (docs/method.md §5); 1: one env in the
+    training process."""
     retain_freed_memory: bool = True
     """On the CPU (glibc): keep freed memory in the process instead of returning it to the
     kernel, so an update reuses its large buffers instead of page-faulting them in again: faster
@@ -412,6 +418,7 @@ def validate(cfg: Config) -> None:
         (min(cfg.train.prefill, cfg.train.pretrain, cfg.train.actor_warmup,
              cfg.train.keep_checkpoints) >= 0,
          "train.prefill, pretrain, actor_warmup and keep_checkpoints must be ≥ 0"),
+        (1 <= cfg.train.envs <= MAX_ENVS, f"train.envs must be in [1, {MAX_ENVS}], got {cfg.train.envs}"),
         (cfg.env.action_repeat > 0, "env.action_repeat must be positive"),
         (cfg.env.time_limit > 0, "env.time_limit must be positive"),
         (cfg.model.image_size == task_suite.IMAGE_SIZE,

@@ -66,7 +66,8 @@ SCHEDULE = Schedule(
     final_eval_episodes=2, checkpoint_every=40, time_limit=40)
 
 
-def run_loop(root: Path, cfg, schedule: Schedule, *, action_dim: int = 1, spy: list | None = None):
+def run_loop(root: Path, cfg, schedule: Schedule, *, action_dim: int = 1, spy: list | None = None,
+             **parts):
     torch.manual_seed(0)
     agent = build_agent(cfg, action_dim=action_dim, device="cpu")
     if spy is not None:
@@ -82,7 +83,7 @@ def run_loop(root: Path, cfg, schedule: Schedule, *, action_dim: int = 1, spy: l
         trainer = Trainer(
             agent=agent, make_env=lambda seed: DotEnv(seed, cfg.render_size),
             replay=Replay(run.episodes, action_dim=action_dim), checkpoints=CheckpointDir(run.checkpoints),
-            logger=logger, schedule=schedule, seed=cfg.seed, metadata={"config": to_dict(cfg)})
+            logger=logger, schedule=schedule, seed=cfg.seed, metadata={"config": to_dict(cfg)}, **parts)
         before = [p.detach().clone() for p in agent.world_model.parameters()]
         counters = trainer.run_training()
     moved = any(not torch.equal(a, p) for a, p in zip(before, agent.world_model.parameters()))

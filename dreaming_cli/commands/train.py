@@ -27,8 +27,10 @@ MAY_CHANGE_ON_RESUME = ("train.steps", "device")
 
 
 def _check_same_run(saved: dict, new: dict, run_root: Path) -> None:
-    """A run directory resumes only the run it holds (up to MAY_CHANGE_ON_RESUME)."""
-    a, b = flatten(saved), flatten(new)
+    """A run directory resumes only the run it holds (up to MAY_CHANGE_ON_RESUME). A key its
+    config.json lacks was added to the code after the run started, and reads as its default,
+    the behaviour the run had (`train.envs`: 1)."""
+    a, b = {**flatten(to_dict(Config())), **flatten(saved)}, flatten(new)
     differ = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in MAY_CHANGE_ON_RESUME)
     if differ:
         raise ConfigError(
@@ -85,7 +87,7 @@ def built_trainer(cfg: Config, run: RunDir) -> Iterator[Trainer]:
     from dreaming_cli.agent.build import build_agent
     from dreaming_cli.device import configure_process, resolve_device
     from dreaming_cli.envs import registry
-    from dreaming_cli.envs.from_config import env_from_config
+    from dreaming_cli.envs.from_config import env_factory
     from dreaming_cli.replay import Replay
     from dreaming_cli.training.checkpoint import CheckpointDir
     from dreaming_cli.training.metrics import MetricsLogger
@@ -101,7 +103,7 @@ def built_trainer(cfg: Config, run: RunDir) -> Iterator[Trainer]:
     run.remove_stale_temp_files()
     with MetricsLogger(run.root) as logger:
         yield Trainer(
-            agent=agent, make_env=lambda seed: env_from_config(cfg, seed=seed),
+            agent=agent, make_env=env_factory(cfg), envs=cfg.train.envs,
             replay=Replay(run.episodes, action_dim=action_dim),
             checkpoints=CheckpointDir(run.checkpoints, keep=cfg.train.keep_checkpoints or None),
             logger=logger, schedule=Schedule.from_config(cfg), seed=cfg.seed,

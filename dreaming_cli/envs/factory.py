@@ -62,6 +62,12 @@ def make_env(
     return CheckActions(FloatRewards(NormalizeActions(env)), info.name)
 
 
+def robot_model(env: dm_env.Environment) -> str | None:
+    """The arm model a UR5 task was built with (`env.robot`), None for the other tasks."""
+    task = getattr(env, "task", None)
+    return getattr(task, "robot_model", None)
+
+
 def load_task(name: str, *, seed: int) -> dm_env.Environment:
     """The bare task, for scripted policies and scores: its own action bounds, its true state
     as the observation, nothing rendered, no action repeat; episodes of 1000 env steps (a DMC

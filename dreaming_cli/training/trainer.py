@@ -3,11 +3,14 @@ evaluate, checkpoint. It is handed its parts (agent, env factory, replay, checkp
 logger; `commands/train.py` builds them from the config) and owns the schedule only. Run again
 on the same parts, it resumes from the newest checkpoint.
 
-Checkpoints are written between episodes, so a kill loses at most the episode under way; the
-replay keeps every finished episode on disk; metrics rows after the resumed step are dropped.
+Checkpoints are written between episodes, so a kill loses at most the episode under way (with
+`envs` = N > 1, the N of a round); the replay keeps every finished episode on disk; metrics rows
+after the resumed step are dropped.
 """
 from __future__ import annotations
 
+import contextlib
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -21,17 +24,26 @@ from rich.console import Console
 
 from dreaming_cli.agent.agent import Agent, NonFiniteLossError
 from dreaming_cli.agent.batch import Batch
+from dreaming_cli.envs.factory import robot_model
+from dreaming_cli.envs.parallel import BatchEnv, EnvSetFactory, EnvWorkers
 from dreaming_cli.errors import UserError
 from dreaming_cli.replay import Replay
 from dreaming_cli.training import cost
 from dreaming_cli.training.checkpoint import CheckpointDir, load_checkpoint, restore_rng_states, rng_states
-from dreaming_cli.training.episode import agent_policy, evaluate, run_episode
+from dreaming_cli.training.episode import EpisodeBuilder, agent_policy, evaluate, run_episode
 from dreaming_cli.training.metrics import MetricsLogger
 from dreaming_cli.training.progress import SHORT, Progress
 from dreaming_cli.training.restore import checkpoint_matches
+from dreaming_cli.training.rounds import batch_agent_policy, evaluate_batched, run_round
 from dreaming_cli.training.schedule import Schedule
 
 EVAL_SEED_OFFSET = 10_000  # the evaluation env's seed is the run's + this (docs/method.md §8.14)
+
+
+def worker_seed(*entropy: int) -> int:
+    """The seed of a worker's env with `envs` > 1: the first 32-bit word of numpy's
+    `SeedSequence(entropy)` (docs/method.md §8.14)."""
+    return int(np.random.SeedSequence(list(entropy)).generate_state(1)[0])
 
 
 class TrainingDiverged(UserError):
@@ -56,12 +68,6 @@ class Counters:
                    next_checkpoint=schedule.checkpoint_every)
 
 
-def robot_model(env: dm_env.Environment) -> str | None:
-    """The arm model a UR5 task was built with (`env.robot`), None for the other tasks."""
-    task = getattr(env, "task", None)
-    return getattr(task, "robot_model", None)
-
-
 @dataclass
 class Trainer:
     agent: Agent
@@ -78,12 +84,25 @@ class Trainer:
     measure: Callable[[cost.Work, Console], cost.Rates | None] | None = None
     """Times the run before its first episode (and says what it will cost), or returns None
     where it decides not to; None: never measured, the ETA comes from the run's own timings."""
+    envs: int = 1
+    """Envs stepped together (docs/method.md §5): 1, one training env in this process, built by
+    `make_env`, as is the evaluation env; N > 1, N of each kind, built by `make_envs`."""
+    make_envs: EnvSetFactory | None = None
+    """(training seeds, evaluation seeds) -> the envs of `envs` > 1; None: one worker process per
+    env pair (`envs.parallel.EnvWorkers`) over `make_env`, which must then pickle."""
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng(self.seed)
         self.counters = Counters.start(self.schedule)
-        self.eval_env = self.make_env(self.seed + EVAL_SEED_OFFSET)
-        self.action_dim = self.eval_env.action_spec().shape[0]
+        self.eval_env: dm_env.Environment | None = None
+        self.eval_envs: BatchEnv | None = None
+        """The workers' evaluation envs while `run_training` has them (`envs` > 1)."""
+        if self.envs == 1:
+            self.eval_env = self.make_env(self.seed + EVAL_SEED_OFFSET)
+            self.action_dim = self.eval_env.action_spec().shape[0]
+            self.robot_model = robot_model(self.eval_env)
+        else:  # the envs are the workers', started by `run_training`
+            self.action_dim, self.robot_model = self.agent.action_dim, None
         self.pending: dict[str, list[torch.Tensor]] = {}
         self.last = {"train/return": float("nan"), "eval/return": float("nan")}
 
@@ -95,7 +114,7 @@ class Trainer:
             "agent": self.agent.state_dict(),
             "optimizers": self.agent.optimizer_state(),
             "rng": rng_states(self.rng),
-            "robot_model": robot_model(self.eval_env),
+            "robot_model": self.robot_model,
         }
 
     def restore(self, path: Path) -> None:
@@ -144,14 +163,34 @@ class Trainer:
             return cost.remaining_work(s, step=c.step, updates=c.updates, finished=c.finished)
 
         rates = self.measure(remaining(), console) if self.measure is not None else None
-        env = self.make_env((self.seed * 1_000_003 + c.episodes) % 2**32)
-        with Progress(total=s.steps, start=c.step, remaining=remaining,
-                      tracker=cost.CostTracker(rates), console=console) as progress:
+        with contextlib.ExitStack() as stack:
+            collect = self._collector(stack, work=c.step < s.steps or not c.finished)
+            progress = stack.enter_context(Progress(
+                total=s.steps, start=c.step, remaining=remaining, tracker=cost.CostTracker(rates),
+                console=console))
             while c.step < s.steps:
-                self._episode(env, progress)
+                collect(progress)
             if not c.finished:
                 self._final(progress)
         return c
+
+    def _collector(self, stack: contextlib.ExitStack, *, work: bool) -> Callable[[Progress], None]:
+        """One turn of the loop: an episode on the training env, or with `envs` > 1 a round on
+        the workers' envs, which are started here (where there is `work`) and stopped with
+        `stack`. Training envs are built at every (re)start, seeded from the episodes so far."""
+        episodes = self.counters.episodes
+        if self.envs == 1:
+            env = self.make_env((self.seed * 1_000_003 + episodes) % 2**32)
+            return functools.partial(self._episode, env)
+        if not work:
+            return lambda progress: None
+        make = self.make_envs or functools.partial(EnvWorkers, self.make_env)
+        envs = stack.enter_context(make(
+            [worker_seed(self.seed, i, episodes) for i in range(self.envs)],
+            [worker_seed(self.seed + EVAL_SEED_OFFSET, i) for i in range(self.envs)]))
+        self.robot_model, self.eval_envs = envs.info.robot_model, envs.eval
+        stack.callback(setattr, self, "eval_envs", None)
+        return functools.partial(self._round, envs.train)
 
     def _episode(self, env: dm_env.Environment, progress: Progress) -> None:
         s, c = self.schedule, self.counters
@@ -175,21 +214,67 @@ class Trainer:
         started = time.perf_counter()
         episode = run_episode(env, policy, on_step=on_step)
         fps = episode.length * s.action_repeat / (time.perf_counter() - started)
+        self._episode_done(episode, c.step, fps, progress)
+        self._checkpoint_if_due()
+
+    def _round(self, envs: BatchEnv, progress: Progress) -> None:
+        """With `envs` > 1: episodes on several envs at once (`rounds.run_round`), as many as
+        the run still needs, under the rule of docs/method.md §5. The step counter advances by
+        the envs stepped × the action repeat at every batched step; the training phases due
+        run after a batched step; an episode's row and file come as it ends, the row at the env
+        steps of the episodes ended so far, with the evaluation if that reaches one due; a
+        checkpoint, when due, after the round, when no episode is under way."""
+        s, c = self.schedule, self.counters
+        count = min(envs.size, -(-(s.steps - c.step) // s.time_limit))
+        explore = batch_agent_policy(self.agent, explore=True)
+        first_step, started = c.step, time.perf_counter()
+        ended_steps = c.step  # env steps of the episodes ended so far: no episode is under way
+
+        def policy(images: np.ndarray, first: bool) -> np.ndarray:
+            if c.step < s.prefill:
+                return self.rng.uniform(-1, 1, (len(images), self.action_dim)).astype(np.float32)
+            return explore(images, first)
+
+        def on_step(stepped: int, ended: list[EpisodeBuilder], over: bool) -> None:
+            nonlocal ended_steps
+            random = c.step < s.prefill  # what `policy` decided on
+            c.step += stepped * s.action_repeat
+            progress.advance(c.step, random=random)
+            fps = (c.step - first_step) / (time.perf_counter() - started)
+            for episode in ended:
+                ended_steps += episode.length * s.action_repeat
+                self._episode_done(episode, ended_steps, fps, progress)
+            while c.step >= c.next_train and self.replay.num_episodes:
+                progress.spent("update", *self._train_phase())
+                c.next_train += s.train_every
+                progress.update_info(self._info())
+
+        run_round(envs, count, policy, on_step=on_step)
+        self._checkpoint_if_due()
+
+    def _episode_done(self, episode: EpisodeBuilder, step: int, fps: float, progress: Progress) -> None:
+        """An episode ended, at `step` env steps of ended episodes: its metrics row (with an
+        evaluation if one is due at it), then its file."""
+        s, c = self.schedule, self.counters
         c.episodes += 1
         self.last["train/return"] = episode.score
         row = {"train/return": episode.score, "train/length": episode.length * s.action_repeat,
                "train/episodes": c.episodes, "replay/steps": self.replay.num_steps + episode.length,
                "perf/fps": fps, "train/updates": c.updates}
         row.update(self._flush_pending())
-        if c.step >= c.next_eval:
+        if step >= c.next_eval:
             row.update(self._evaluate(s.eval_episodes, progress))
-            c.next_eval = _past(c.next_eval, c.step, s.eval_every)
+            c.next_eval = _past(c.next_eval, step, s.eval_every)
         # The row before the episode file: a kill between them drops the row on resume (its step
         # is past the episodes on disk) rather than keeping an episode without its row.
-        self.logger.log(c.step, row)
+        self.logger.log(step, row)
         self.replay.add_episode(episode.finish())
         progress.update_info(self._info())
-        if c.step >= c.next_checkpoint:  # the checkpoint holds the next one due, not its own step
+
+    def _checkpoint_if_due(self) -> None:
+        """Between episodes: the checkpoint holds the next one due, not its own step."""
+        s, c = self.schedule, self.counters
+        if c.step >= c.next_checkpoint:
             c.next_checkpoint = _past(c.next_checkpoint, c.step, s.checkpoint_every)
             if c.step < s.steps:  # the last one comes with the final evaluation
                 self.save()
@@ -240,7 +325,10 @@ class Trainer:
 
     def _evaluate(self, episodes: int, progress: Progress) -> dict[str, float | list[float]]:
         started = time.perf_counter()
-        returns = evaluate(self.agent, self.eval_env, episodes)
+        if self.eval_envs is not None:
+            returns = evaluate_batched(self.agent, self.eval_envs, episodes)
+        else:
+            returns = evaluate(self.agent, self.eval_env, episodes)
         progress.spent("policy", episodes * self.schedule.time_limit, time.perf_counter() - started)
         self.last["eval/return"] = float(np.mean(returns))
         return {"eval/return": float(np.mean(returns)), "eval/return_std": float(np.std(returns)),
