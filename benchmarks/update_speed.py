@@ -76,6 +76,7 @@ def time_update(
         "method": method, "preset": preset, "batch": batch, "length": length, "device": device,
         "probe": probe, "amp": amp, "retain_freed_memory": retain, "overrides": overrides or {},
         "repeats": repeats, "update_s": total, "update_mean_s": statistics.mean(totals),
+        "update_min_s": min(totals),
         "world_model_s": model,
         "behavior_s": total - model, "peak_rss_gb": peak_rss_gb(),
         "page_faults_per_update": statistics.median(faults),
