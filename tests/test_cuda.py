@@ -1,0 +1,98 @@
+"""The CUDA path: a training step, AMP, checkpoints between CUDA and the CPU, and a run through the
+CLI on the GPU. Marked `cuda`: skipped where torch sees no CUDA device (conftest.py), run by
+`benchmarks/gpu_check.py` (`pytest -m cuda`) when a GPU machine is lent."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from dreaming_cli.agent.batch import Batch
+from dreaming_cli.agent.build import build_agent
+from dreaming_cli.config import build_config, to_dict
+from dreaming_cli.training.checkpoint import load_checkpoint, save_checkpoint
+from dreaming_cli.training.restore import restore_agent
+from test_agent_update import ACTION_DIM, same, smoke_batch, snapshot
+
+pytestmark = pytest.mark.cuda
+METHODS = ["dreaming", "dreamer", "dreamer-nce"]
+
+
+def cuda_agent(overrides: dict | None = None, seed: int = 0):
+    torch.manual_seed(seed)
+    cfg = build_config("smoke", overrides or {})
+    return cfg, build_agent(cfg, action_dim=ACTION_DIM, device="cuda")
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_a_training_step_on_cuda(method):
+    cfg, agent = cuda_agent({"objective.method": method})
+    assert agent.device.type == "cuda"
+    model, actor = snapshot(agent.world_model), snapshot(agent.behavior.actor)
+    metrics = agent.update(on_cuda(smoke_batch(cfg)))
+    assert all(v.device.type == "cuda" and torch.isfinite(v) for v in metrics.values())
+    assert not same(model, agent.world_model) and not same(actor, agent.behavior.actor)
+    action, _ = agent.act(np.zeros((3, cfg.render_size, cfg.render_size, 3), np.uint8), None, explore=True)
+    assert action.shape == (3, ACTION_DIM) and np.all(np.abs(action) <= 1)
+
+
+def on_cuda(batch: Batch) -> Batch:
+    return Batch(*(x.to("cuda") for x in (batch.image, batch.action, batch.reward)))
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_bf16_autocast_on_cuda_stays_close_to_float32(method):
+    cfg, full_agent = cuda_agent({"objective.method": method})
+    _, amp_agent = cuda_agent({"objective.method": method, "train.amp": True})
+    batch = on_cuda(smoke_batch(cfg))
+    torch.manual_seed(1)
+    full = full_agent.update(batch)
+    torch.manual_seed(1)
+    half = amp_agent.update(batch)
+    for key in ("loss/reward", "loss/model", "loss/actor"):
+        assert half[key].dtype == torch.float32 and torch.isfinite(half[key])
+        assert half[key].item() == pytest.approx(full[key].item(), rel=0.05, abs=0.05), key
+
+
+def test_a_checkpoint_written_on_cuda_loads_on_the_cpu_and_back(tmp_path):
+    """The agent and its optimisers, saved from CUDA, restore on the CPU with equal parameters
+    and the same mean actions, and go back to CUDA from there."""
+    cfg, agent = cuda_agent()
+    agent.update(on_cuda(smoke_batch(cfg)))
+    path = tmp_path / "cuda.pt"
+    save_checkpoint(path, {"config": to_dict(cfg), "action_dim": ACTION_DIM, "agent": agent.state_dict(),
+                           "optimizers": agent.optimizer_state(), "counters": {"step": 1}})
+    on_cpu = restore_agent(path, device=torch.device("cpu")).agent
+    for (name, a), b in zip(agent.state_dict().items(), on_cpu.state_dict().values()):
+        assert b.device.type == "cpu" and torch.equal(a.cpu(), b), name
+    image = np.random.default_rng(0).integers(0, 256, (2, cfg.render_size, cfg.render_size, 3), np.uint8)
+    want, _ = agent.act(image, None, explore=False)
+    got, _ = on_cpu.act(image, None, explore=False)
+    np.testing.assert_allclose(got, want, atol=1e-4)
+    on_cpu.load_optimizer_state(load_checkpoint(path)["optimizers"])
+    on_cpu.update(smoke_batch(cfg))  # it trains on the CPU from the CUDA optimiser state
+    back = tmp_path / "cpu.pt"
+    save_checkpoint(back, {"config": to_dict(cfg), "action_dim": ACTION_DIM, "agent": on_cpu.state_dict(),
+                           "counters": {"step": 2}})
+    again = restore_agent(back, device=torch.device("cuda")).agent
+    assert all(p.device.type == "cuda" for p in again.parameters())
+    for a, b in zip(on_cpu.state_dict().values(), again.state_dict().values()):
+        assert torch.equal(a, b.cpu())
+
+
+def test_a_run_trains_on_cuda_resumes_on_the_cpu_and_back(tmp_path):
+    """`dreaming train --device cuda`, then the same run resumed with `--device cpu` and again
+    on CUDA: the device may change on resume; each leg finishes and extends the run."""
+    run = tmp_path / "run"
+    base = [sys.executable, "-m", "dreaming_cli", "train", "cartpole-swingup", "--preset", "smoke",
+            "--logdir", str(run), "--set", "train.checkpoint_every=100"]
+    for device, steps in (("cuda", 200), ("cpu", 300), ("cuda", 400)):
+        done = subprocess.run([*base, "--device", device, "--steps", str(steps)], capture_output=True,
+                              text=True, timeout=600, check=False)
+        assert done.returncode == 0, done.stderr
+        counters = load_checkpoint(run / "checkpoints" / "latest.pt")["counters"]
+        assert counters["finished"] and counters["step"] == steps
+        assert f"device {device}" in done.stderr
