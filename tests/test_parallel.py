@@ -17,6 +17,7 @@ import pytest
 import torch
 
 from dreaming_cli.config import build_config
+from dreaming_cli.envs.factory import robot_model
 from dreaming_cli.envs.from_config import EnvFactory, env_factory
 from dreaming_cli.envs.parallel import EnvWorkerError, EnvWorkers, SerialEnvs
 from dreaming_cli.training.checkpoint import load_checkpoint
@@ -52,6 +53,21 @@ def test_worker_envs_step_as_the_same_envs_in_this_process():
     first = workers[0]
     assert not np.array_equal(first[0].observation["image"], first[1].observation["image"])  # seeds 1, 2
     assert workers[-1][0].last() and workers[-1][1].last()  # 10 agent steps = the 20-step limit
+
+
+@pytest.mark.parametrize("task", ["ur5-reach", "connector-insert"])
+def test_the_custom_tasks_build_and_step_in_workers(task):
+    """The tasks of this project's own (their robot option travels in the factory): the same
+    first images as in this process, and the arm model the checkpoints record."""
+    factory = env_factory(build_config("smoke", {"task": task}))
+    with EnvWorkers(factory, [5], [6]) as workers:
+        first = workers.train.reset([0])[0]
+        step = workers.train.step({0: np.zeros(workers.info.action_dim, np.float32)})[0]
+        info = workers.info
+    here = factory(5)
+    np.testing.assert_array_equal(first.observation["image"], here.reset().observation["image"])
+    assert step.mid() and info.action_dim == 3
+    assert info.robot_model == robot_model(here)
 
 
 def test_a_worker_killed_with_sigkill_is_named_in_the_error():
@@ -191,3 +207,17 @@ def test_train_envs_is_checked():
     with pytest.raises(Exception, match=r"train.envs must be in \[1, 256\], got 0"):
         build_config("smoke", {"train.envs": 0})
     assert env_factory(build_config("smoke", {"train.envs": 2})).fast_render
+
+
+def test_a_run_started_before_train_envs_existed_resumes(tmp_path):
+    """A run's config.json without the key reads as its default (one env); another value is a
+    different run."""
+    from dreaming_cli.commands.train import _check_same_run
+    from dreaming_cli.config import to_dict
+    from dreaming_cli.errors import ConfigError
+
+    saved = to_dict(build_config("smoke"))
+    del saved["train"]["envs"]
+    _check_same_run(saved, to_dict(build_config("smoke")), tmp_path)
+    with pytest.raises(ConfigError, match=r"holds a run with a different config \(train\.envs\)"):
+        _check_same_run(saved, to_dict(build_config("smoke", {"train.envs": 2})), tmp_path)
