@@ -67,18 +67,29 @@ def run_episode(
     return episode
 
 
-def agent_policy(agent, *, explore: bool) -> Policy:
-    """The agent's policy as a `Policy`, holding its recurrent state between calls."""
+BatchPolicy = Callable[[np.ndarray, bool], np.ndarray]
+"""(images uint8 (N, H, W, 3), first) -> actions (N, A); `first` starts a round: the policy
+forgets its recurrent state."""
+
+
+def batch_agent_policy(agent, *, explore: bool) -> BatchPolicy:
+    """The agent's policy over a batch of observations, holding their recurrent state."""
     state = None
 
-    def policy(time_step: dm_env.TimeStep, first: bool) -> np.ndarray:
+    def policy(images: np.ndarray, first: bool) -> np.ndarray:
         nonlocal state
         if first:
             state = None
-        action, state = agent.act(time_step.observation["image"][None], state, explore=explore)
-        return action[0]
+        actions, state = agent.act(images, state, explore=explore)
+        return actions
 
     return policy
+
+
+def agent_policy(agent, *, explore: bool) -> Policy:
+    """The agent's policy as a `Policy` of one env: a batch of one."""
+    batch = batch_agent_policy(agent, explore=explore)
+    return lambda time_step, first: batch(time_step.observation["image"][None], first)[0]
 
 
 def evaluate(agent, env: dm_env.Environment, episodes: int) -> list[float]:

@@ -13,11 +13,7 @@ from collections.abc import Callable
 import numpy as np
 
 from dreaming_cli.envs.parallel import BatchEnv
-from dreaming_cli.training.episode import EpisodeBuilder
-
-BatchPolicy = Callable[[np.ndarray, bool], np.ndarray]
-"""(images uint8 (N, H, W, 3), first) -> actions (N, A); `first` starts a round: the policy
-forgets its recurrent state."""
+from dreaming_cli.training.episode import BatchPolicy, EpisodeBuilder, batch_agent_policy
 
 OnStep = Callable[[int, list[EpisodeBuilder], bool], None]
 """(envs stepped, the episodes that ended at this step, whether the round is over)."""
@@ -45,20 +41,6 @@ def run_round(envs: BatchEnv, count: int, policy: BatchPolicy, *,
         if on_step is not None:
             on_step(stepped, ended, not active)
     return episodes
-
-
-def batch_agent_policy(agent, *, explore: bool) -> BatchPolicy:
-    """The agent's policy over a batch of observations, holding their recurrent state."""
-    state = None
-
-    def policy(images: np.ndarray, first: bool) -> np.ndarray:
-        nonlocal state
-        if first:
-            state = None
-        actions, state = agent.act(images, state, explore=explore)
-        return actions
-
-    return policy
 
 
 def evaluate_batched(agent, envs: BatchEnv, episodes: int) -> list[float]:
