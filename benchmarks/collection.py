@@ -103,6 +103,7 @@ def prefill(name: str, *, envs: int, rounds: int, time_limit: int, size: int = 6
             elapsed, cpu = time.perf_counter() - begin, cpu_seconds(workers.pids) - cpu
     return {"task": info.name, "envs": envs, "env_steps": steps, "seconds": elapsed,
             "env_steps_per_s": steps / elapsed, "cpu_ms_per_env_step": 1000 * cpu / steps,
+            "cores_used": cpu / elapsed,
             "start_s": start_s, "time_limit": time_limit, "size": size, "fast_render": fast_render}
 
 
@@ -138,5 +139,6 @@ def prefill_side_by_side(name: str, *, envs: tuple[int, ...] = (1, 2), repeats: 
             "speedup": {n: rates[n] / rates[envs[0]] for n in envs},
             "cpu_ms_per_env_step": {n: statistics.median(r["cpu_ms_per_env_step"] for r in runs[n])
                                     for n in envs},
+            "cores_used": {n: statistics.median(r["cores_used"] for r in runs[n]) for n in envs},
             "start_s": {n: statistics.median(r["start_s"] for r in runs[n]) for n in envs},
             "runs": runs}

@@ -68,6 +68,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--compile", action="store_true", help="also time every method with train.compile")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="a config override of every update timed (repeatable)")
+    parser.add_argument("--also", action="append", default=[], metavar="KEY=VALUE[,KEY=VALUE...]",
+                        help="also time each method with these overrides, in every turn beside the plain "
+                             "ones (repeatable: one variant each)")
     parser.add_argument("--peer", type=Path, default=None, help="the peer's folder (default: ../shared/peers/...)")
     parser.add_argument("--onednn-isa", default=None, metavar="ISA",
                         help="ONEDNN_MAX_CPU_ISA for every subprocess, ours and the peer's: e.g. AVX512_CORE "
@@ -89,7 +92,10 @@ def update_variants(args: argparse.Namespace) -> list[dict]:
     if args.device == "cpu" and "malloc" not in args.skip:  # glibc's default allocator, for comparison
         variants += [dict(method=m.name, retain=False) for m in methods]
     extra = tuple(args.set)
-    return [{**v, "overrides": v.get("overrides", ()) + extra, "plain": _plain(v)} for v in variants]
+    out = [{**v, "overrides": v.get("overrides", ()) + extra, "plain": _plain(v)} for v in variants]
+    for also in args.also:  # timed in every turn, as the plain ones are
+        out += [dict(method=m.name, overrides=tuple(also.split(",")) + extra, plain=True) for m in methods]
+    return out
 
 
 def updates(args, console: Console, results: dict, repeats: int) -> None:
@@ -192,8 +198,9 @@ def parallel(args, console: Console, results: dict) -> None:
     from benchmarks.collection import prefill_side_by_side
 
     table = Table(title="prefill with train.envs = N (random actions, the loop's episode code, default "
-                        "rendering, 64 px), env steps/s: medians of interleaved repeats")
-    for col in ("task", "N", "env steps/s", "speed-up", "CPU ms / env step", "worker start s"):
+                        "rendering, 64 px), env steps/s: medians of interleaved repeats; cores used: CPU time "
+                        "of this process and the workers over the wall clock")
+    for col in ("task", "N", "env steps/s", "speed-up", "CPU ms / env step", "cores used", "worker start s"):
         table.add_column(col, justify="right")
     for task in args.tasks:
         quick = args.quick or task == "ur5-reach"  # 20 env steps/s with shadows: shorter episodes
@@ -202,7 +209,8 @@ def parallel(args, console: Console, results: dict) -> None:
         results["parallel"].append(r)
         for n in (1, 2):
             table.add_row(task, str(n), f"{r['rates'][n]:.1f}", f"{r['speedup'][n]:.2f}",
-                          f"{r['cpu_ms_per_env_step'][n]:.2f}", f"{r['start_s'][n]:.1f}")
+                          f"{r['cpu_ms_per_env_step'][n]:.2f}", f"{r['cores_used'][n]:.2f}",
+                          f"{r['start_s'][n]:.1f}")
     console.print(table)
 
 
