@@ -4,7 +4,9 @@ A worker is a `spawn`ed process (a fresh interpreter: its own MuJoCo, its own GL
 builds two envs from a picklable factory (seed -> env), one for training episodes and one for
 evaluation episodes, with the seeds it is given, then answers `reset` and `step` over a pipe.
 The parent sends a step to every worker that has one to take before it reads any answer, so the
-N envs step at the same time. `train` and `eval` are the two kinds as `BatchEnv`s.
+N envs step at the same time. `train` and `eval` are the two kinds as `BatchEnv`s. Where Mesa's
+software rasteriser renders (no GPU), each worker gets its share of the cores for it
+(`LP_NUM_THREADS`, unless you set it).
 
 A worker that dies (killed, out of memory, a crash inside MuJoCo) or whose env raises ends the
 run with one `EnvWorkerError` naming it (task, index, pid, how it ended); the other workers are
@@ -17,6 +19,7 @@ that cannot be pickled, and as the reference of what `EnvWorkers` does.
 from __future__ import annotations
 
 import multiprocessing
+import os
 import signal
 import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -88,10 +91,19 @@ class EnvSet(Protocol):
 
 
 # ---- the worker's side ---------------------------------------------------------------------
-def _serve(conn, factory: Callable[[int], dm_env.Environment], seeds: dict[str, int]) -> None:
+def render_threads(workers: int) -> str:
+    """Threads of Mesa's software rasteriser (llvmpipe) in each of `workers` workers: their share
+    of the cores. llvmpipe starts one per core in every process, and N workers' threads then
+    fight over the cores (docs/performance.md); a GPU's GL ignores it."""
+    return str(max(1, (os.cpu_count() or 1) // workers))
+
+
+def _serve(conn, factory: Callable[[int], dm_env.Environment], seeds: dict[str, int],
+           lp_threads: str) -> None:
     """A worker's life: build its envs, then answer (command, kind, argument) until told to
     close or until the parent's end of the pipe closes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops the workers
+    os.environ.setdefault("LP_NUM_THREADS", lp_threads)  # before the first GL context; yours wins
     envs: dict[str, dm_env.Environment] = {}
     try:
         try:
@@ -125,7 +137,7 @@ class _Worker:
     def __init__(self, context, factory, seeds: dict[str, int], *, index: int, count: int, task: str):
         self.index, self.count, self.task = index, count, task
         self.conn, child = context.Pipe()
-        self.process = context.Process(target=_serve, args=(child, factory, seeds),
+        self.process = context.Process(target=_serve, args=(child, factory, seeds, render_threads(count)),
                                        name=f"dreaming-env-{index}", daemon=True)
         self.process.start()
         child.close()  # the worker holds the only other end: its death closes the pipe
