@@ -8,8 +8,8 @@ Stages, each in its own subprocess with a timeout, each recorded (ok, failed wit
 output, or skipped saying why) in one JSON and one table, so one failure costs no other figure:
 
 1. `nvidia-smi`: the GPU, its memory, the driver;
-2. the suite's CUDA-marked tests (`pytest -m cuda`: a training step, AMP, checkpoints between
-   CUDA and the CPU, a run that changes device on resume);
+2. the suite's CUDA-marked tests (`pytest -m cuda tests/test_cuda.py`: a training step, AMP,
+   checkpoints between CUDA and the CPU, a run that changes device on resume);
 3. one update at the paper config (50 × 50) on the device, median of a few after warm-up, in
    float32 and bf16 autocast for every method, and with `train.compile` for `dreaming`;
 4. a short end-to-end `paper`-preset run of cartpole-swingup for each `--envs` (its periodic
@@ -17,7 +17,7 @@ output, or skipped saying why) in one JSON and one table, so one failure costs n
    command, start-up included.
 
 `--tiny` shrinks every stage to the smoke preset's sizes (a 4 × 10 batch, 400 env steps,
-`--envs 1 2`, only tests/test_cuda.py), for a dry run of the kit on the CPU.
+`--envs 1 2`), for a dry run of the kit on the CPU.
 """
 from __future__ import annotations
 
@@ -66,10 +66,11 @@ def nvidia_smi(timeout: float) -> dict:
     return stage("nvidia-smi", code, out, seconds, gpus=[line.strip() for line in out.splitlines() if line.strip()])
 
 
-def cuda_tests(*, tiny: bool, timeout: float) -> dict:
-    target = ROOT / "tests" / ("test_cuda.py" if tiny else "")
+def cuda_tests(*, timeout: float) -> dict:
+    """The CUDA-marked tests, all in tests/test_cuda.py: collecting the whole suite would import
+    what the GPU image lacks (gymnasium, ray) in modules that need no GPU."""
     code, out, seconds = run([sys.executable, "-m", "pytest", "-q", "-m", "cuda", "-p", "no:cacheprovider",
-                              str(target)], timeout=timeout)
+                              str(ROOT / "tests" / "test_cuda.py")], timeout=timeout)
     counts = {k: int(v) for v, k in re.findall(r"(\d+) (passed|failed|skipped|errors?|deselected)", out)}
     return stage("cuda tests", code, out, seconds, **counts)
 
@@ -156,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     if "smi" not in args.skip:
         add(nvidia_smi(args.timeout))
     if "tests" not in args.skip:
-        add(cuda_tests(tiny=args.tiny, timeout=args.timeout))
+        add(cuda_tests(timeout=args.timeout))
     if "update" not in args.skip:
         add(*updates(device=args.device, tiny=args.tiny, methods=args.methods, repeats=repeats,
                      timeout=args.timeout))

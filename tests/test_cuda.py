@@ -1,6 +1,7 @@
 """The CUDA path: a training step, AMP, checkpoints between CUDA and the CPU, and a run through the
 CLI on the GPU. Marked `cuda`: skipped where torch sees no CUDA device (conftest.py), run by
-`benchmarks/gpu_check.py` (`pytest -m cuda`) when a GPU machine is lent."""
+`benchmarks/gpu_check.py` when a GPU machine is lent. Every CUDA test of the suite lives here:
+the kit collects this file alone, since other test modules import what the GPU image lacks."""
 from __future__ import annotations
 
 import subprocess
