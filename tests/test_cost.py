@@ -72,6 +72,8 @@ def test_describe_states_the_terms_and_points_to_the_cpu_preset():
     assert cost.describe(cost.Work(0, 1000, 0, 1000), cost.Rates(0.002, 0.004, 0.05)) == [
         "estimated wall clock: 54.0 s = 1 000 updates × 50.0 ms (measured now) + 1 000 env steps "
         "of collection and evaluation (4.0 s)"]
+    assert cost.describe(cost.Work(0, 1000, 0, 1000), cost.Rates(0.002, 0.004, 0.05), envs=4)[0].endswith(
+        "1 000 env steps of collection and evaluation (4.0 s with one env; less with train.envs=4)")
 
 
 @pytest.mark.parametrize("seconds, text", [(0.0032, "3.2 ms"), (9.84, "9.8 s"), (725, "12 min"),

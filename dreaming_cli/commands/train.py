@@ -137,7 +137,7 @@ def cost_measurer(cfg: Config, device, action_dim: int):
             lambda: build_agent(plain, action_dim=action_dim, device=device),
             lambda: env_from_config(cfg, seed=cfg.seed + MEASURE_SEED_OFFSET),
             batch_size=t.batch_size, seq_len=t.seq_len, action_repeat=cfg.env.action_repeat)
-        for line in cost.describe(work, rates):
+        for line in cost.describe(work, rates, envs=t.envs):
             console.print(line, highlight=False, soft_wrap=True)  # one line in a log too
         return rates
 

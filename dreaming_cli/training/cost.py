@@ -102,14 +102,17 @@ class CostTracker:
                      self._rate("update", p.update_s))
 
 
-def describe(work: Work, rates: Rates) -> list[str]:
-    """The lines `dreaming train` prints before a measured run (every rate known)."""
+def describe(work: Work, rates: Rates, *, envs: int = 1) -> list[str]:
+    """The lines `dreaming train` prints before a measured run (every rate known). The
+    collection was timed on one env; with `envs` > 1 the line says so, and the progress bar's
+    ETA uses the run's own rates once it has them."""
     updates_s = work.updates * rates.update_s
     collection_s = seconds(dataclasses.replace(work, updates=0), rates)
     total = updates_s + collection_s
     lines = [f"estimated wall clock: {duration(total)} = {count(work.updates)} updates × "
              f"{duration(rates.update_s)} (measured now) + {count(work.env_steps)} env steps "
-             f"of collection and evaluation ({duration(collection_s)})"]
+             f"of collection and evaluation ({duration(collection_s)}"
+             + (f" with one env; less with train.envs={envs})" if envs > 1 else ")")]
     if total > LONG_S:
         lines.append("that is long for a CPU: `--preset cpu` learns on 2 CPU cores within an hour "
                      "(docs/results.md); the paper's preset is meant for a GPU")
