@@ -44,7 +44,8 @@ def main() -> None:
     replay = replay_as_seen(args.checkpoint, int(ckpt["counters"]["episodes"]), action_dim)
     rng = np.random.default_rng(args.seed)
     for update in range(args.updates):
-        batch = Batch.from_numpy(replay.sample(cfg.train.batch_size, cfg.train.seq_len, rng), "cpu")
+        batch = Batch.from_numpy(replay.sample(cfg.train.batch_size, cfg.train.seq_len, rng,
+                                                  cover_edges=cfg.train.cover_edges), "cpu")
         loss = agent.objective.loss(agent.world_model, batch)
         agent._step("model", loss.total)
         if update % 100 == 0 or update == args.updates - 1:

@@ -170,6 +170,12 @@ class TrainConfig:
     """Sequences per batch (B)."""
     seq_len: int = 50
     """Steps per sequence (L)."""
+    cover_edges: bool = False
+    """Draw sequence starts so that an episode's first and last frames are in a batch as often as
+    its middle ones (`Replay.sample`). Dreamer v1 draws starts uniformly over the valid ones
+    (False), which puts frame 0 in 1/L as many sequences as a middle frame, so the states at the
+    start of an episode, where cartpole-balance's pole is up, are rarely trained on or imagined
+    from (docs/results.md). A deviation from Dreamer v1."""
     expl_noise: float = 0.3
     """Std of the additive Gaussian exploration noise on actions."""
     eval_every: int = 10_000

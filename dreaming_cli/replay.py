@@ -180,8 +180,16 @@ class Replay:
         return sum(flat.data[: flat.size].nbytes for flat in self._flat.values())
 
     # ----------------------------------------------------------------------------- sampling
-    def sample(self, batch_size: int, length: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        """B sequences of `length` consecutive steps, uniform over every valid start in every episode.
+    def sample(
+        self, batch_size: int, length: int, rng: np.random.Generator, *, cover_edges: bool = False,
+    ) -> dict[str, np.ndarray]:
+        """B sequences of `length` consecutive steps of one episode each.
+
+        By default (Dreamer v1) the start is uniform over every valid start in every episode, so
+        frame 0 of an episode is in 1/L as many sequences as a frame in its middle. With
+        `cover_edges` the start is drawn uniformly from [−(L−1), n−1] (n frames) and clipped into
+        [0, n−L]: every frame is then in at least as many sequences as a middle frame (those
+        within L−1 of an end in up to twice as many), and episodes weigh by n + L − 1.
 
         Returns image (B, L, H, W, C) uint8, action (B, L, A), reward (B, L), discount (B, L).
         """
@@ -196,10 +204,14 @@ class Replay:
                 f"No episode is long enough to sample sequences of {length} steps: the replay holds "
                 f"{self.num_episodes} episodes, the longest with {longest + 1} steps"
             )
-        cum = np.cumsum(valid)
-        pick = rng.integers(0, total, size=batch_size)
+        draws = np.where(valid > 0, lengths + length - 1, 0) if cover_edges else valid
+        cum = np.cumsum(draws)
+        pick = rng.integers(0, int(cum[-1]), size=batch_size)
         episode = np.searchsorted(cum, pick, side="right")
-        starts = np.asarray(self._starts, np.int64)[episode] + pick - (cum[episode] - valid[episode])
+        offset = pick - (cum[episode] - draws[episode])
+        if cover_edges:
+            offset = np.clip(offset - (length - 1), 0, valid[episode] - 1)
+        starts = np.asarray(self._starts, np.int64)[episode] + offset
         index = starts[:, None] + np.arange(length)
         assert self._flat is not None
         return {key: flat.data[index] for key, flat in self._flat.items()}

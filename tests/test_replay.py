@@ -87,6 +87,35 @@ def test_every_start_is_reachable_and_uniform(tmp_path):
         assert abs(count - n / 10) < 0.1 * n / 10, (key, count)
 
 
+def frame_coverage(replay: Replay, episodes, length: int, n: int, **kwargs) -> dict[int, np.ndarray]:
+    """How many of n sampled sequences hold each frame, per episode."""
+    batch = replay.sample(n, length, np.random.default_rng(2), **kwargs)
+    check_batch_is_slices(batch, episodes, length)
+    cover = {i: np.zeros(len(ep["reward"]), np.int64) for i, ep in episodes.items()}
+    for row in batch["reward"]:
+        ep_id, start = locate(row)
+        cover[ep_id][start : start + length] += 1
+    return cover
+
+
+def test_cover_edges_puts_an_episodes_ends_in_as_many_sequences_as_its_middle(tmp_path):
+    episodes = {i: make_episode(i, steps) for i, steps in enumerate([40, 25, 5])}  # 5 < L: never
+    replay = filled(tmp_path, episodes)
+    length, n = 8, 40_000
+    uniform = frame_coverage(replay, episodes, length, n)
+    middle = uniform[0][length:-length].mean()
+    assert uniform[0][0] < 0.2 * middle and uniform[0][-1] < 0.2 * middle  # Dreamer v1's: 1/L
+    edges = frame_coverage(replay, episodes, length, n, cover_edges=True)
+    assert edges[2].sum() == 0
+    for ep_id in (0, 1):
+        cover = edges[ep_id]
+        middle = cover[length:-length].mean()
+        assert cover.min() > 0.9 * middle and cover.max() < 2.1 * middle, (ep_id, cover)
+    # episodes weigh by frames + L − 1: 47 and 32 draws
+    share = edges[0].sum() / (edges[0].sum() + edges[1].sum())
+    assert abs(share - 47 / 79) < 0.02
+
+
 def test_same_seed_same_batch(tmp_path, episodes):
     replay = filled(tmp_path, episodes)
     a = replay.sample(16, 5, np.random.default_rng(7))

@@ -19,6 +19,7 @@ class Schedule:
     probe_every: int
     batch_size: int
     seq_len: int
+    cover_edges: bool
     action_repeat: int
     eval_every: int
     eval_episodes: int
@@ -33,7 +34,8 @@ class Schedule:
         return cls(
             steps=t.steps, prefill=t.prefill, train_every=t.train_every, train_steps=t.train_steps,
             pretrain=t.pretrain, actor_warmup=t.actor_warmup, probe_every=cfg.objective.probe_every,
-            batch_size=t.batch_size, seq_len=t.seq_len, action_repeat=cfg.env.action_repeat,
+            batch_size=t.batch_size, seq_len=t.seq_len, cover_edges=t.cover_edges,
+            action_repeat=cfg.env.action_repeat,
             eval_every=t.eval_every, eval_episodes=t.eval_episodes,
             final_eval_episodes=t.final_eval_episodes, checkpoint_every=t.checkpoint_every,
             time_limit=cfg.env.time_limit)

@@ -294,7 +294,7 @@ class Trainer:
         updates = s.phase_updates(c.updates)
         started = time.perf_counter()
         for _ in range(updates):
-            data = self.replay.sample(s.batch_size, s.seq_len, self.rng)
+            data = self.replay.sample(s.batch_size, s.seq_len, self.rng, cover_edges=s.cover_edges)
             try:
                 metrics = self.agent.update(
                     Batch.from_numpy(data, self.agent.device),
