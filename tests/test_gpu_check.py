@@ -14,13 +14,13 @@ ROOT = Path(__file__).parents[1]
 def test_the_kit_runs_every_stage_on_the_cpu_at_tiny_sizes(tmp_path):
     out = tmp_path / "gpu_check.json"
     done = subprocess.run([sys.executable, "-m", "benchmarks.gpu_check", "--device", "cpu", "--tiny",
-                           "--methods", "dreaming", "--out", str(out)],
+                           "--methods", "dreaming", "--envs", "2", "--out", str(out)],
                           cwd=ROOT, capture_output=True, text=True, timeout=600, check=False)
     assert done.returncode == 0, done.stdout + done.stderr
     result = json.loads(out.read_text())
     stages = {r["stage"]: r for r in result["stages"]}
     assert list(stages) == ["nvidia-smi", "cuda tests", "update dreaming float32", "update dreaming bf16",
-                            "update dreaming compile", "end to end, envs=1", "end to end, envs=2"]
+                            "update dreaming compile", "end to end, envs=2"]
     assert stages["nvidia-smi"]["status"] in ("ok", "skipped: nvidia-smi not found")
     # No CUDA here: the CUDA tests are collected and every one is skipped.
     assert stages["cuda tests"]["status"] == "ok" and stages["cuda tests"]["skipped"] >= 6
@@ -28,11 +28,11 @@ def test_the_kit_runs_every_stage_on_the_cpu_at_tiny_sizes(tmp_path):
     for name in ("float32", "bf16", "compile"):
         update = stages[f"update dreaming {name}"]
         assert update["status"] == "ok" and update["update_s"] > 0 and (update["batch"], update["length"]) == (4, 10)
-    for envs in (1, 2):
-        run = stages[f"end to end, envs={envs}"]
-        assert run["status"] == "ok" and run["steps"] == 400 and run["env_steps_per_s"] > 0, run
-        assert run["update_s"] > 0 and run["final_eval"] is not None
-        assert (run["updates"], run["episodes"]) == (6, 4)  # phases at 200, 300, 400; one env or two
+    # One end-to-end run (two envs, the kit's parallel path; one env is the rest of the suite's).
+    run = stages["end to end, envs=2"]
+    assert run["status"] == "ok" and run["steps"] == 400 and run["env_steps_per_s"] > 0, run
+    assert run["update_s"] > 0 and run["final_eval"] is not None
+    assert (run["updates"], run["episodes"]) == (6, 4)  # phases at 200, 300, 400
     assert result["machine"]["cpu"]["cores"] >= 1 and result["machine"]["matmul_gflops"] > 0
     assert "goal" not in result  # the 300 env steps/s goal is for a GPU at the paper config
     assert "GPU kit" in done.stdout and f"wrote {out}" in done.stdout
