@@ -100,6 +100,10 @@ class ObjectiveConfig:
     """KL below this many nats is not penalised (per KL term)."""
     kl_scale: float = 1.0
     """Weight of every KL term."""
+    kl_balance: float = 0.0
+    """α of DreamerV2's KL balancing of the one-step KL: α·KL[sg(q) ‖ p] + (1−α)·KL[q ‖ sg(p)]
+    (DreamerV2: 0.8), so the prior learns faster than the posterior is pulled to it. 0: off, the
+    plain KL of Dreamer v1 and the paper (a deviation when on)."""
     nce_scale: float = 1.0
     """Weight of every contrastive term."""
     image_scale: float = 1.0
@@ -425,6 +429,8 @@ def validate(cfg: Config) -> None:
              cfg.train.keep_checkpoints) >= 0,
          "train.prefill, pretrain, actor_warmup and keep_checkpoints must be ≥ 0"),
         (1 <= cfg.train.envs <= MAX_ENVS, f"train.envs must be in [1, {MAX_ENVS}], got {cfg.train.envs}"),
+        (0 <= cfg.objective.kl_balance < 1,
+         f"objective.kl_balance must be 0 (off) or in (0, 1), got {cfg.objective.kl_balance}"),
         (cfg.env.action_repeat > 0, "env.action_repeat must be positive"),
         (cfg.env.time_limit > 0, "env.time_limit must be positive"),
         (cfg.model.image_size == task_suite.IMAGE_SIZE,

@@ -82,6 +82,26 @@ def test_free_nats_above_threshold_is_the_batch_mean_kl():
     assert torch.count_nonzero(post.mean.grad) > 0 and torch.count_nonzero(prior.mean.grad) > 0
 
 
+def test_kl_balancing_splits_the_gradient_between_prior_and_posterior():
+    """α·KL[sg(q) ‖ p] + (1−α)·KL[q ‖ sg(p)]: the same value as the KL, the prior's gradient
+    α times the plain KL's, the posterior's (1 − α) times."""
+    grads = {}
+    for balance in (0.0, 0.8):
+        post, prior = (random_state((4,), seed=seed, requires_grad=True) for seed in (8, 9))
+        loss, kl = free_nats_kl(post, prior, 0.0, balance)
+        torch.testing.assert_close(loss, kl)
+        loss.backward()
+        grads[balance] = (post.mean.grad, post.std.grad, prior.mean.grad, prior.std.grad)
+    plain, balanced = grads[0.0], grads[0.8]
+    for side, scale in ((slice(0, 2), 0.2), (slice(2, 4), 0.8)):
+        for got, ref in zip(balanced[side], plain[side]):
+            torch.testing.assert_close(got, scale * ref)
+    post, prior = (random_state((4,), seed=seed, requires_grad=True) for seed in (8, 9))
+    loss, kl = free_nats_kl(post, prior, kl.item() + 1.0, 0.8)  # below the free nats: no gradient
+    loss.backward()
+    assert torch.count_nonzero(prior.mean.grad) == 0 and torch.count_nonzero(post.mean.grad) == 0
+
+
 # ---- observe / open_loop ---------------------------------------------------------------------
 
 def test_observe_equals_manual_obs_step_loop():

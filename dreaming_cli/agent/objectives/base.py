@@ -34,10 +34,12 @@ class Objective(nn.Module):
     """True where the objective trains an image decoder p(x | z) of its own, as `self.decoder`;
     the others get the probe decoder for videos (docs/method.md §6)."""
 
-    def __init__(self, *, image_size: int, free_nats: float, kl_scale: float, reward_scale: float):
+    def __init__(self, *, image_size: int, free_nats: float, kl_scale: float, reward_scale: float,
+                 kl_balance: float = 0.0):
         super().__init__()
         self.image_size = image_size
         self.free_nats = free_nats
+        self.kl_balance = kl_balance
         self.kl_scale = kl_scale
         self.reward_scale = reward_scale
 
@@ -50,7 +52,7 @@ class Objective(nn.Module):
         """The keyword arguments of this base class, from the config."""
         o = cfg.objective
         return dict(image_size=cfg.model.image_size, free_nats=o.free_nats, kl_scale=o.kl_scale,
-                    reward_scale=o.reward_scale)
+                    reward_scale=o.reward_scale, kl_balance=o.kl_balance)
 
     def filter_view(self, images: torch.Tensor) -> torch.Tensor:
         """uint8 (B, L, H, W, 3) -> float (B, L, 3, S, S): what the RSSM filter sees in training."""
@@ -73,7 +75,7 @@ class Objective(nn.Module):
         view = self.filter_view(batch.image)
         embed = world_model.encoder(view)
         post, prior = world_model.rssm.observe(embed, batch.action)
-        kl_loss, kl_raw = free_nats_kl(post, prior, self.free_nats)
+        kl_loss, kl_raw = free_nats_kl(post, prior, self.free_nats, self.kl_balance)
         rew = reward_nll(world_model.reward, post, batch.reward)
         rep, metrics = self.representation_loss(
             world_model=world_model, batch=batch, embed=embed, post=post, view=view

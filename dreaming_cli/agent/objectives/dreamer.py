@@ -23,9 +23,10 @@ class ReconstructionObjective(Objective):
     def __init__(
         self, *, feat_dim: int, cnn_depth: int, image_size: int, free_nats: float = 3.0,
         kl_scale: float = 1.0, image_scale: float = 1.0, reward_scale: float = 1.0,
+        kl_balance: float = 0.0,
     ):
         super().__init__(image_size=image_size, free_nats=free_nats, kl_scale=kl_scale,
-                         reward_scale=reward_scale)
+                         reward_scale=reward_scale, kl_balance=kl_balance)
         self.decoder = Decoder(feat_dim=feat_dim, depth=cnn_depth)
         self.image_scale = image_scale
 

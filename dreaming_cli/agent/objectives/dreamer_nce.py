@@ -35,9 +35,10 @@ class StateNCEObjective(Objective):
         self, *, feat_dim: int, embed_dim: int, hidden: int, image_size: int, min_std: float = 0.1,
         free_nats: float = 3.0, kl_scale: float = 1.0, nce_scale: float = 1.0,
         reward_scale: float = 1.0,
+        kl_balance: float = 0.0,
     ):
         super().__init__(image_size=image_size, free_nats=free_nats, kl_scale=kl_scale,
-                         reward_scale=reward_scale)
+                         reward_scale=reward_scale, kl_balance=kl_balance)
         self.state_model = mlp(embed_dim, 2 * feat_dim, units=hidden, layers=1)
         self.min_std = min_std
         self.nce_scale = nce_scale

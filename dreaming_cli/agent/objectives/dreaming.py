@@ -74,9 +74,10 @@ class DreamingObjective(Objective):
         per_frame_crop: bool = False, jitter_strength: float = 0.2, kl_shift: int = 0,
         free_nats: float = 3.0,
         kl_scale: float = 1.0, nce_scale: float = 1.0, reward_scale: float = 1.0,
+        kl_balance: float = 0.0,
     ):
         super().__init__(image_size=image_size, free_nats=free_nats, kl_scale=kl_scale,
-                         reward_scale=reward_scale)
+                         reward_scale=reward_scale, kl_balance=kl_balance)
         self.overshoot = overshoot
         self.kl_shift = kl_shift
         self.crop = "crop" in augment

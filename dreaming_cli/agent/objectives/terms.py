@@ -10,10 +10,21 @@ from dreaming_cli.agent.networks import unit_gaussian_nll
 from dreaming_cli.agent.rssm import RSSM, State, gaussian_kl
 
 
-def free_nats_kl(post: State, prior: State, free_nats: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """(loss, raw KL): the batch-mean KL, clamped below at `free_nats` as in Dreamer v1."""
+def free_nats_kl(
+    post: State, prior: State, free_nats: float, balance: float = 0.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(loss, raw KL): the batch-mean KL, clamped below at `free_nats` as in Dreamer v1.
+
+    With `balance` α (DreamerV2's KL balancing) the loss is α·KL[sg(q) ‖ p] + (1−α)·KL[q ‖ sg(p)],
+    each side clamped alike: the prior moves towards the posterior α / (1−α) times as fast as the
+    posterior towards the prior. 0: the plain KL, whose gradient reaches both sides in full.
+    """
     kl = gaussian_kl(post, prior).mean()
-    return torch.clamp(kl, min=free_nats), kl
+    if not balance:
+        return torch.clamp(kl, min=free_nats), kl
+    to_prior = torch.clamp(gaussian_kl(post.detach(), prior).mean(), min=free_nats)
+    to_post = torch.clamp(gaussian_kl(post, prior.detach()).mean(), min=free_nats)
+    return balance * to_prior + (1 - balance) * to_post, kl
 
 
 def latent_overshooting(
