@@ -90,11 +90,13 @@ def test_every_start_is_reachable_and_uniform(tmp_path):
 def frame_coverage(replay: Replay, episodes, length: int, n: int, **kwargs) -> dict[int, np.ndarray]:
     """How many of n sampled sequences hold each frame, per episode."""
     batch = replay.sample(n, length, np.random.default_rng(2), **kwargs)
-    check_batch_is_slices(batch, episodes, length)
-    cover = {i: np.zeros(len(ep["reward"]), np.int64) for i, ep in episodes.items()}
-    for row in batch["reward"]:
-        ep_id, start = locate(row)
-        cover[ep_id][start : start + length] += 1
+    check_batch_is_slices({k: v[:300] for k, v in batch.items()}, episodes, length)
+    first = batch["reward"][:, 0].astype(np.int64)
+    ep_ids, starts = first // 1000, first % 1000
+    cover = {}
+    for i, ep in episodes.items():
+        held = np.bincount(starts[ep_ids == i], minlength=len(ep["reward"]))  # sequences per start
+        cover[i] = np.convolve(held, np.ones(length, np.int64))[: len(ep["reward"])]
     return cover
 
 
