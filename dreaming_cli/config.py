@@ -269,6 +269,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         "train.train_steps": 50,
         "train.batch_size": 16,
         "train.seq_len": 32,
+        # Episodes' first frames in a batch as often as their middle ones: with Dreamer v1's
+        # uniform starts, frame 0 was in 1/32 of a middle frame's sequences, and cartpole-balance
+        # (decided while the pole is still up) stayed at random; with them it learned (591 against
+        # random 273, docs/results.md).
+        "train.cover_edges": True,
         "train.eval_every": 5000,
         "train.eval_episodes": 3,
         "train.checkpoint_every": 5000,

@@ -121,6 +121,22 @@ def test_a_resumed_run_keeps_the_probe_decoders_phase(cfg, tmp_path):
     assert all(c["train_actor"] for c in calls)
 
 
+def test_the_updates_sample_as_the_schedule_says(cfg, tmp_path, monkeypatch):
+    """`train.cover_edges` reaches every batch the updates draw (the `cpu` preset has it on)."""
+    asked: list[bool] = []
+    sample = Replay.sample
+
+    def recording(self, batch_size, length, rng, *, cover_edges=False):
+        asked.append(cover_edges)
+        return sample(self, batch_size, length, rng, cover_edges=cover_edges)
+
+    monkeypatch.setattr(Replay, "sample", recording)
+    counters, _ = run_loop(tmp_path, cfg, Schedule(**{**vars(SCHEDULE), "cover_edges": True}))
+    assert len(asked) == counters.updates == 8 and all(asked)
+    assert Schedule.from_config(build_config("cpu")).cover_edges
+    assert not Schedule.from_config(build_config("paper")).cover_edges
+
+
 def test_the_schedule_counts_updates_of_the_run():
     s = Schedule(**{**vars(SCHEDULE), "pretrain": 5, "actor_warmup": 4})
     assert [s.phase_updates(done) for done in (0, 5, 7)] == [5, 2, 2]
