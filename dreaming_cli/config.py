@@ -100,6 +100,10 @@ class ObjectiveConfig:
     """KL below this many nats is not penalised (per KL term)."""
     kl_scale: float = 1.0
     """Weight of every KL term."""
+    kl_balance: float = 0.0
+    """α of DreamerV2's KL balancing of the one-step KL: α·KL[sg(q) ‖ p] + (1−α)·KL[q ‖ sg(p)]
+    (DreamerV2: 0.8), so the prior learns faster than the posterior is pulled to it. 0: off, the
+    plain KL of Dreamer v1 and the paper (a deviation when on)."""
     nce_scale: float = 1.0
     """Weight of every contrastive term."""
     image_scale: float = 1.0
@@ -170,6 +174,12 @@ class TrainConfig:
     """Sequences per batch (B)."""
     seq_len: int = 50
     """Steps per sequence (L)."""
+    cover_edges: bool = False
+    """Draw sequence starts so that an episode's first and last frames are in a batch as often as
+    its middle ones (`Replay.sample`). Dreamer v1 draws starts uniformly over the valid ones
+    (False), which puts frame 0 in 1/L as many sequences as a middle frame, so the states at the
+    start of an episode, where cartpole-balance's pole is up, are rarely trained on or imagined
+    from (docs/results.md). A deviation from Dreamer v1."""
     expl_noise: float = 0.3
     """Std of the additive Gaussian exploration noise on actions."""
     eval_every: int = 10_000
@@ -259,6 +269,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         "train.train_steps": 50,
         "train.batch_size": 16,
         "train.seq_len": 32,
+        # Episodes' first frames in a batch as often as their middle ones: with Dreamer v1's
+        # uniform starts, frame 0 was in 1/32 of a middle frame's sequences, and cartpole-balance
+        # (decided while the pole is still up) stayed at random; with them it learned (591 against
+        # random 273, docs/results.md).
+        "train.cover_edges": True,
         "train.eval_every": 5000,
         "train.eval_episodes": 3,
         "train.checkpoint_every": 5000,
@@ -419,6 +434,8 @@ def validate(cfg: Config) -> None:
              cfg.train.keep_checkpoints) >= 0,
          "train.prefill, pretrain, actor_warmup and keep_checkpoints must be ≥ 0"),
         (1 <= cfg.train.envs <= MAX_ENVS, f"train.envs must be in [1, {MAX_ENVS}], got {cfg.train.envs}"),
+        (0 <= cfg.objective.kl_balance < 1,
+         f"objective.kl_balance must be 0 (off) or in (0, 1), got {cfg.objective.kl_balance}"),
         (cfg.env.action_repeat > 0, "env.action_repeat must be positive"),
         (cfg.env.time_limit > 0, "env.time_limit must be positive"),
         (cfg.model.image_size == task_suite.IMAGE_SIZE,

@@ -62,7 +62,7 @@ class DotEnv(dm_env.Environment):
 # Episodes of 20 agent steps = 40 counted env steps; phases of 2 updates from the second episode on.
 SCHEDULE = Schedule(
     steps=160, prefill=40, train_every=40, train_steps=2, pretrain=0, actor_warmup=0,
-    probe_every=3, batch_size=3, seq_len=6, action_repeat=2, eval_every=80, eval_episodes=1,
+    probe_every=3, batch_size=3, seq_len=6, cover_edges=False, action_repeat=2, eval_every=80, eval_episodes=1,
     final_eval_episodes=2, checkpoint_every=40, time_limit=40)
 
 
@@ -119,6 +119,22 @@ def test_a_resumed_run_keeps_the_probe_decoders_phase(cfg, tmp_path):
     assert counters.updates == 12
     assert [c["train_probe"] for c in calls] == [i % 3 == 0 for i in range(8, 12)]
     assert all(c["train_actor"] for c in calls)
+
+
+def test_the_updates_sample_as_the_schedule_says(cfg, tmp_path, monkeypatch):
+    """`train.cover_edges` reaches every batch the updates draw (the `cpu` preset has it on)."""
+    asked: list[bool] = []
+    sample = Replay.sample
+
+    def recording(self, batch_size, length, rng, *, cover_edges=False):
+        asked.append(cover_edges)
+        return sample(self, batch_size, length, rng, cover_edges=cover_edges)
+
+    monkeypatch.setattr(Replay, "sample", recording)
+    counters, _ = run_loop(tmp_path, cfg, Schedule(**{**vars(SCHEDULE), "cover_edges": True}))
+    assert len(asked) == counters.updates == 8 and all(asked)
+    assert Schedule.from_config(build_config("cpu")).cover_edges
+    assert not Schedule.from_config(build_config("paper")).cover_edges
 
 
 def test_the_schedule_counts_updates_of_the_run():
