@@ -19,12 +19,14 @@ def free_nats_kl(
     each side clamped alike: the prior moves towards the posterior α / (1−α) times as fast as the
     posterior towards the prior. 0: the plain KL, whose gradient reaches both sides in full.
     """
-    kl = gaussian_kl(post, prior).mean()
     if not balance:
+        kl = gaussian_kl(post, prior).mean()
         return torch.clamp(kl, min=free_nats), kl
-    to_prior = torch.clamp(gaussian_kl(post.detach(), prior).mean(), min=free_nats)
-    to_post = torch.clamp(gaussian_kl(post, prior.detach()).mean(), min=free_nats)
-    return balance * to_prior + (1 - balance) * to_post, kl
+    to_prior = gaussian_kl(post.detach(), prior).mean()  # the KL's value, the prior's gradient
+    to_post = gaussian_kl(post, prior.detach()).mean()
+    loss = (balance * torch.clamp(to_prior, min=free_nats)
+            + (1 - balance) * torch.clamp(to_post, min=free_nats))
+    return loss, to_prior
 
 
 def latent_overshooting(
