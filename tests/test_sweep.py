@@ -138,3 +138,35 @@ def test_two_run_smoke_sweep_on_a_local_ray_instance(tmp_path):
         assert json.loads(rows[-1])["final"] == 1.0
     again = dreaming("sweep", grid, "--root", root, "--backend", "ray", "--workers", 2)
     assert again.returncode == 0 and again.stdout.count("skipped") == 2  # Ray is not even started
+
+
+def test_only_selects_runs_by_name_and_a_pattern_matching_nothing_is_an_error(tmp_path):
+    sweep = load_sweep(REPO / "sweeps" / "cpu-compare.toml", tmp_path)
+    assert len(sweep.runs) == 12
+    ur5 = sweep.select(["ur5-reach/*"])
+    assert len(ur5.runs) == 6 and {r.task for r in ur5.runs} == {"ur5-reach"}
+    picked = sweep.select(["*/dreamer/seed1", "cup-catch/dreaming/*"])
+    assert sorted(r.name for r in picked.runs) == [
+        "cup-catch/dreamer/seed1", "cup-catch/dreaming/seed0", "cup-catch/dreaming/seed1", "ur5-reach/dreamer/seed1"]
+    with pytest.raises(UserError, match="matches no run"):
+        sweep.select(["ur5/*"])
+    grid = write(tmp_path, TINY.format(methods='["dreaming", "dreamer"]'))
+    result = dreaming("sweep", grid, "--root", tmp_path / "runs", "--only", "*/dreamer/*", "--dry-run")
+    assert result.returncode == 0, result.stderr
+    assert "cartpole-balance/dreamer/seed0" in result.stdout and "dreaming/seed0" not in result.stdout
+    result = dreaming("sweep", grid, "--root", tmp_path / "runs", "--only", "walker/*", "--dry-run")
+    assert result.returncode == 2 and "matches no run" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_the_cpu_grids_are_the_study_of_issue_12(tmp_path):
+    """cpu-easy: section 2's check; cpu-compare: Table I at CPU scale; cpu-ablations: II and III."""
+    easy = load_sweep(REPO / "sweeps" / "cpu-easy.toml", tmp_path)
+    assert {(r.task, r.method, r.seed, r.steps) for r in easy.runs} == {
+        (t, m, 0, 40_000) for t in ("cartpole-balance", "reacher-easy") for m in ("dreaming", "dreamer", "dreamer-nce")}
+    compare = load_sweep(REPO / "sweeps" / "cpu-compare.toml", tmp_path)
+    assert {(r.task, r.steps) for r in compare.runs} == {("cup-catch", 100_000), ("ur5-reach", 40_000)}
+    ablations = load_sweep(REPO / "sweeps" / "cpu-ablations.toml", tmp_path)
+    assert {r.variant: dict(r.overrides) for r in ablations.runs} == {
+        "shared": {"objective.contrast_dynamics": "shared"}, "augment-none": {"objective.augment": "none"}}
+    for sweep in (easy, compare, ablations):
+        assert {r.preset for r in sweep.runs} == {"cpu"}

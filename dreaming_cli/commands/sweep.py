@@ -21,8 +21,12 @@ from dreaming_cli.errors import UserError
               help="Run directories go to ROOT/TASK/METHOD[-VARIANT]/seedS.")
 @click.option("--address", default=None,
               help="ray: the cluster to connect to (e.g. auto, ray://host:10001); default: start a local instance.")
+@click.option("--only", "only", multiple=True, metavar="PATTERN",
+              help="Run only the runs whose name TASK/METHOD[-VARIANT]/seedS matches PATTERN (shell "
+                   "wildcards, e.g. 'ur5-reach/*' or '*/seed0'); repeatable. The grid's other runs are "
+                   "left as they are.")
 @click.option("--dry-run", is_flag=True, help="List the runs and what would happen to each; run nothing.")
-def sweep(grid, backend, workers, root, address, dry_run):
+def sweep(grid, backend, workers, root, address, only, dry_run):
     """Run the grid of GRID (a TOML file: see sweeps/paper.toml) and print a summary table."""
     if workers is not None and workers < 1:
         raise UserError(f"--workers must be at least 1, got {workers}")
@@ -40,6 +44,8 @@ def sweep(grid, backend, workers, root, address, dry_run):
     )
 
     plan = load_sweep(grid, root)
+    if only:
+        plan = plan.select(only)
     states = {spec: run_state(spec) for spec in plan.runs}
     todo = [spec for spec in plan.runs if states[spec].kind != "finished"]
     console = Console()

@@ -31,10 +31,11 @@ before anything starts; an unknown key anywhere is an error, not a silently igno
 from __future__ import annotations
 
 import dataclasses
+import fnmatch
 import re
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 from dreaming_cli.agent.objectives import registry as objectives
 from dreaming_cli.config import PRESETS, build_config
@@ -92,6 +93,16 @@ class Sweep:
     """CPUs of one run; None where the file does not say."""
     gpus_per_run: float
     source: Path
+
+    def select(self, patterns: Iterable[str]) -> "Sweep":
+        """The runs whose name matches one of the shell-style `patterns`; none matching is an error
+        (a typo would otherwise run nothing and say nothing)."""
+        patterns = list(patterns)
+        runs = [r for r in self.runs if any(fnmatch.fnmatchcase(r.name, p) for p in patterns)]
+        if not runs:
+            names = ", ".join(r.name for r in self.runs[:3]) + (", ..." if len(self.runs) > 3 else "")
+            raise UserError(f"--only {' '.join(patterns)} matches no run of {self.source} (its runs: {names})")
+        return dataclasses.replace(self, runs=runs)
 
 
 def load_sweep(path: Path, root: Path) -> Sweep:
