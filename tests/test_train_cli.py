@@ -74,6 +74,25 @@ def test_eval_scores_a_checkpoint_reproducibly(smoke_runs, method, tmp_path):
     assert outs[0]["std"] == pytest.approx(np.std(outs[0]["returns"]))
 
 
+def test_eval_action_picks_the_policy_scored(smoke_runs, tmp_path):
+    """--action: the run's own eval action by default; mean and sample-mode are deterministic
+    policies of one actor (the same seed scores them the same twice); explore is the training
+    episodes' noisy policy, reproducible under the seed too."""
+    ckpt = smoke_runs["dreaming"] / "checkpoints" / "latest.pt"
+    scores = {}
+    for action in ("run", "mean", "sample-mode", "explore", "explore"):
+        out = tmp_path / f"{action}.json"
+        done = dreaming("eval", str(ckpt), "--episodes", "2", "--seed", "3", "--action", action, "--json", str(out))
+        assert done.returncode == 0, done.stderr
+        result = json.loads(out.read_text())
+        assert result["action"] == ("mean" if action == "run" else action)  # the smoke preset's eval_action
+        scores.setdefault(action, []).append(result["returns"])
+    assert scores["run"] == scores["mean"]
+    assert scores["explore"][0] == scores["explore"][1]
+    bad = dreaming("eval", str(ckpt), "--action", "greedy")
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+
+
 @pytest.mark.parametrize("method", objectives.names())
 def test_save_load_act_round_trip_gives_identical_actions(method, tmp_path):
     cfg = build_config("smoke", {"objective.method": method, "train.steps": 200})

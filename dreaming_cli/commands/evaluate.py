@@ -16,8 +16,13 @@ from dreaming_cli.errors import UserError
 @click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the evaluation env.")
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None, help="Also write the scores to this JSON file.")
 @click.option("--device", default="auto", show_default=True, help="cuda, cuda:N, cpu or auto.")
-def eval_command(checkpoint, episodes, seed, json_path, device):
-    """Score CHECKPOINT: undiscounted returns of the policy's mean action."""
+@click.option("--action", type=click.Choice(["run", "mean", "sample-mode", "explore"]), default="run",
+              show_default=True,
+              help="The policy scored: the run's own `train.eval_action` (run); tanh of the actor's mean "
+                   "(mean); Dreamer v1's likeliest of 100 draws (sample-mode); or the training episodes' "
+                   "policy, an actor sample plus `train.expl_noise` (explore).")
+def eval_command(checkpoint, episodes, seed, json_path, device, action):
+    """Score CHECKPOINT: undiscounted returns of its evaluation action (--action)."""
     if episodes <= 0:
         raise UserError(f"--episodes must be positive, got {episodes}")
     if json_path is not None and not json_path.parent.resolve().is_dir():
@@ -39,10 +44,13 @@ def eval_command(checkpoint, episodes, seed, json_path, device):
     torch.manual_seed(seed)
     restored = restore_agent(checkpoint, device=resolve_device(device))
     cfg = restored.cfg
+    if action not in ("run", "explore"):
+        restored.agent.eval_action = action
+    action = cfg.train.eval_action if action == "run" else action
     env = env_from_config(cfg, seed=seed)
-    returns = evaluate(restored.agent, env, episodes)
+    returns = evaluate(restored.agent, env, episodes, explore=action == "explore")
     step = int(restored.checkpoint["counters"]["step"])
-    table = Table(title=f"{cfg.task} · {cfg.objective.method} · step {step}", caption=str(checkpoint))
+    table = Table(title=f"{cfg.task} · {cfg.objective.method} · step {step} · {action}", caption=str(checkpoint))
     table.add_column("episode", justify="right")
     table.add_column("return", justify="right")
     for i, value in enumerate(returns):
@@ -53,7 +61,7 @@ def eval_command(checkpoint, episodes, seed, json_path, device):
     Console().print(table)
     if json_path is not None:
         result = {"returns": returns, "mean": mean, "std": std, "episodes": episodes, "seed": seed,
-                  "task": cfg.task, "method": cfg.objective.method, "step": step,
+                  "task": cfg.task, "method": cfg.objective.method, "step": step, "action": action,
                   "checkpoint": str(checkpoint)}
         text = json.dumps(result, indent=2).encode()
         fileio.atomic_write(json_path, lambda f: f.write(text))

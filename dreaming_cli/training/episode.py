@@ -92,7 +92,8 @@ def agent_policy(agent, *, explore: bool) -> Policy:
     return lambda time_step, first: batch(time_step.observation["image"][None], first)[0]
 
 
-def evaluate(agent, env: dm_env.Environment, episodes: int) -> list[float]:
-    """Undiscounted returns of the evaluation action, no noise (docs/method.md §5)."""
-    policy = agent_policy(agent, explore=False)
+def evaluate(agent, env: dm_env.Environment, episodes: int, *, explore: bool = False) -> list[float]:
+    """Undiscounted returns of the evaluation action, no noise (docs/method.md §5); with
+    `explore`, of the training episodes' policy instead (a sample plus exploration noise)."""
+    policy = agent_policy(agent, explore=explore)
     return [run_episode(env, policy).score for _ in range(episodes)]
