@@ -45,18 +45,24 @@ def test_encoder_output_size_matches_out_dim():
 
 
 def test_subpixel_output_layer_matches_the_transposed_convolution_under_bf16_autocast():
+    """Under bf16 autocast ours is as close to the float32 truth as torch's own transposed
+    convolution. Compared with each other elementwise they differ by bf16 rounding, which on a
+    CPU without native bf16 (AVX2 only) reaches 0.4 relative on gradient entries near zero: so
+    each is scored against float32, in relative norm."""
     torch.manual_seed(0)
     conv = torch.nn.ConvTranspose2d(8, 3, 6, stride=2)
     x = torch.randn(4, 8, 30, 30).contiguous(memory_format=torch.channels_last)
-    grads = []
-    for fn in (output_transposed_conv, lambda c, v: c(v)):
+    results = []
+    for fn, amp in ((output_transposed_conv, True), (lambda c, v: c(v), True), (lambda c, v: c(v), False)):
         conv.zero_grad()
         xi = x.clone().requires_grad_()
-        with torch.autocast("cpu", dtype=torch.bfloat16):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
             out = fn(conv, xi)
         out.float().square().sum().backward()
-        grads.append((out.float(), xi.grad, conv.weight.grad.clone(), conv.bias.grad.clone()))
-    assert grads[0][0].shape == (4, 3, 64, 64)
-    assert grads[0][1].dtype == x.dtype and grads[0][2].dtype == torch.float32
-    for ours, ref in zip(*grads):  # both in bf16: equal to bf16 rounding
-        torch.testing.assert_close(ours, ref, rtol=2e-2, atol=2e-2)
+        results.append((out.float(), xi.grad, conv.weight.grad.clone(), conv.bias.grad.clone()))
+    ours, torchs, truth = results
+    assert ours[0].shape == (4, 3, 64, 64)
+    assert ours[1].dtype == x.dtype and ours[2].dtype == torch.float32
+    for a, b, t in zip(ours, torchs, truth):
+        error, reference = ((a - t).norm() / t.norm()).item(), ((b - t).norm() / t.norm()).item()
+        assert error < 1e-2 and error <= 1.5 * reference + 1e-3, (error, reference)
