@@ -24,9 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dreaming_cli.agent.build import build_agent
-from dreaming_cli.config import from_dict
-from dreaming_cli.training.checkpoint import load_checkpoint
+from dreaming_cli.training.restore import restore_agent
 
 
 def target_offset(image: np.ndarray) -> tuple[float, float] | None:
@@ -76,11 +74,8 @@ def main() -> None:
     checkpoint = args.checkpoint or args.run / "checkpoints" / "latest.pt"
     if not checkpoint.exists() or len(episodes) < 4:
         return
-    ckpt = load_checkpoint(checkpoint)
-    cfg = from_dict(ckpt["config"])
-    agent = build_agent(cfg, action_dim=int(ckpt["action_dim"]), device="cpu")
-    agent.load_state_dict(ckpt["agent"])
-    agent.eval()
+    restored = restore_agent(checkpoint, device=torch.device("cpu"))
+    agent, cfg, ckpt = restored.agent, restored.cfg, restored.checkpoint
     wm = agent.world_model
     feats, targets = [], []  # every frame from `context` on; the target does not move
     with torch.no_grad():
