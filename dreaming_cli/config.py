@@ -242,7 +242,7 @@ class Config:
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "cpu": {
-        # A small model that learns on 2 CPU cores within an hour (docs/results.md). The probe
+        # A small model that learns on 2 CPU cores in 1-3 h, by the CPU (docs/results.md). The probe
         # decoder is off to halve the update; `dreaming video --openloop` fits one afterwards.
         "model.cnn_depth": 16,
         "model.deter": 100,

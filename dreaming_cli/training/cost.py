@@ -114,8 +114,8 @@ def describe(work: Work, rates: Rates, *, envs: int = 1) -> list[str]:
              f"of collection and evaluation ({duration(collection_s)}"
              + (f" with one env; less with train.envs={envs})" if envs > 1 else ")")]
     if total > LONG_S:
-        lines.append("that is long for a CPU: `--preset cpu` learns on 2 CPU cores within an hour "
-                     "(docs/results.md); the paper's preset is meant for a GPU")
+        lines.append("that is long for a CPU: `--preset cpu` learns on 2 CPU cores in 1-3 h (by "
+                     "the CPU: docs/results.md); the paper's preset is meant for a GPU")
     return lines
 
 
