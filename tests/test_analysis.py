@@ -261,3 +261,54 @@ def test_a_tie_between_two_non_default_values_labels_both_sides(tmp_path):
     records, _ = runs_module.load_runs([tmp_path])
     assert sorted(r.label for r in records) == [
         "Dreaming (actor_entropy=0.0003)", "Dreaming (actor_entropy=0.01)"]
+
+
+# ---------------------------------------------------------------------------------- paper rows
+def test_paper_rows_sit_under_each_column_of_the_same_method_and_ablation(tmp_path):
+    fake_run(tmp_path, "dreaming")
+    fake_run(tmp_path, "shared", **{"objective.contrast_dynamics": "shared"})
+    fake_run(tmp_path, "none", **{"objective.augment": "none"})
+    fake_run(tmp_path, "k2", **{"objective.overshoot": 2})  # not in Table IV
+    fake_run(tmp_path, "dreamer", method="dreamer")
+    fake_run(tmp_path, "nce", method="dreamer-nce")
+    result = dreaming("report", tmp_path, "--paper")
+    assert result.returncode == 0, result.stderr
+    rows = md_rows(result.stdout)
+    paper = rows["cup-catch (paper)"]
+    assert paper["Steps"] == "100K"  # Table I's budget for cup-catch
+    assert paper["Dreaming"] == "925 ± 48"  # Table I
+    assert paper["Dreaming (shared)"] == "575 ± 449"  # Table II
+    assert paper["Dreaming (augment=none)"] == "866 ± 133"  # Table III, no crop, no jitter
+    assert paper["Dreaming (K=2)"] == "—"
+    assert paper["Dreamer w/ J_likelihood"] == "698 ± 350"
+    assert paper["Dreamer w/ J_NCE"] == "609 ± 404"
+    assert CELL.match(rows["cup-catch"]["Dreaming"])  # the run's own row is unchanged
+    assert "(paper)" not in dreaming("report", tmp_path).stdout
+
+
+def test_paper_fields_in_csv_and_no_paper_row_for_a_task_the_paper_did_not_run(tmp_path):
+    fake_run(tmp_path, "cup")
+    cfg = build_config("smoke", {}, task="cartpole-balance", seed=0)
+    other = tmp_path / "balance" / "seed0"
+    other.mkdir(parents=True)
+    (other / "config.json").write_text(json.dumps(to_dict(cfg)))
+    (other / "metrics.jsonl").write_text(json.dumps({"step": 10, "eval/returns": [2.0]}) + "\n")
+    md = dreaming("report", tmp_path, "--paper").stdout
+    assert "cup-catch (paper)" in md and "cartpole-balance (paper)" not in md
+    lines = list(csv.DictReader(io.StringIO(dreaming("report", tmp_path, "--paper", "--format", "csv").stdout)))
+    by_task = {line["task"]: line for line in lines}
+    assert (by_task["cup-catch"]["paper_mean"], by_task["cup-catch"]["paper_steps"],
+            by_task["cup-catch"]["paper_table"]) == ("925", "100000", "I")
+    assert by_task["cartpole-balance"]["paper_mean"] == ""
+    latex = dreaming("report", tmp_path, "--paper", "--format", "latex").stdout
+    assert "\\quad\\textit{paper} & 100K & \\textit{925} $\\pm$ {\\scriptsize 48}" in latex
+
+
+def test_every_paper_score_is_for_a_task_of_the_suite():
+    from dreaming_cli.analysis import paper_scores
+    from dreaming_cli.envs.registry import paper_task_names
+
+    assert paper_scores.tasks() == paper_task_names()  # Table I, all 15, in its order
+    assert {task for task, _, _ in paper_scores.SCORES} == set(paper_task_names())
+    ablated = {task for task, _, variant in paper_scores.SCORES if variant}
+    assert ablated == {"cup-catch", "reacher-hard", "finger-turn-hard"}

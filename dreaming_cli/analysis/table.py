@@ -14,6 +14,7 @@ import math
 from collections.abc import Sequence
 
 from dreaming_cli.agent.objectives import registry as objectives
+from dreaming_cli.analysis import paper_scores
 from dreaming_cli.analysis.runs import Column, Episodes, RunRecord
 from dreaming_cli.envs.registry import paper_task_names
 
@@ -142,21 +143,39 @@ def _steps_text(table: Table, task: str) -> str:
     return format_steps(high) if low == high else f"{format_steps(low)}–{format_steps(high)}"
 
 
-def caption(table: Table) -> str:
+PAPER_CAPTION = ("Rows marked \"paper\": the paper's Tables I–IV for the same method and ablation "
+                 "(mean ± std over its seeds × 10 episodes; action repeat 2, its model sizes).")
+
+
+def caption(table: Table, paper: bool = False) -> str:
     at = "each run's final step" if table.step is None else f"step {table.step} (or the nearest evaluation before it)"
-    return (f"Mean ± std over seeds × the last {table.episodes} evaluation episodes at {at}; "
+    text = (f"Mean ± std over seeds × the last {table.episodes} evaluation episodes at {at}; "
             f"(seeds×episodes) behind each cell; best per task in bold; {MISSING}: no run.")
+    return f"{text} {PAPER_CAPTION}" if paper else text
 
 
-def to_markdown(table: Table, decimals: int = 0) -> str:
+def paper_row(table: Table, task: str) -> tuple[str, list[paper_scores.PaperScore | None]] | None:
+    """The paper's steps and scores under `task`'s columns; None where it has none of them."""
+    scores = [paper_scores.lookup(task, column) for column in table.columns]
+    present = [s for s in scores if s is not None]
+    if not present:
+        return None
+    return format_steps(max(s.steps for s in present)), scores
+
+
+def to_markdown(table: Table, decimals: int = 0, paper: bool = False) -> str:
     header = ["Task", "Steps", *(c.label for c in table.columns)]
-    lines = [caption(table), "", _md_row(header), "|:--|--:|" + "--:|" * len(table.columns)]
+    lines = [caption(table, paper), "", _md_row(header), "|:--|--:|" + "--:|" * len(table.columns)]
     def fmt(cell, best: bool) -> str:
         mean = f"{cell.mean:.{decimals}f}"
         return f"{f'**{mean}**' if best else mean} ± {cell.std:.{decimals}f} ({cell.count_text})"
 
     for task in table.tasks:
         lines.append(_md_row([task, _steps_text(table, task), *_row_cells(table, task, MISSING, fmt)]))
+        if paper and (row := paper_row(table, task)):
+            steps, scores = row
+            cells = [MISSING if s is None else f"{s.mean:.0f} ± {s.std:.0f}" for s in scores]
+            lines.append(_md_row([f"{task} (paper)", steps, *cells]))
     if table.notes:
         lines += ["", "Notes:", *(f"- {note}" for note in table.notes)]
     return "\n".join(lines) + "\n"
@@ -177,24 +196,29 @@ def _md_row(cells: Sequence[str]) -> str:
 
 
 CSV_FIELDS = ("task", "column", "method", "variant", "mean", "std", "seeds", "episodes", "step", "best")
+CSV_PAPER_FIELDS = ("paper_mean", "paper_std", "paper_steps", "paper_table")
 
 
-def to_csv(table: Table) -> str:
-    """One line per cell (missing cells too, with empty mean and std); numbers unrounded."""
+def to_csv(table: Table, paper: bool = False) -> str:
+    """One line per cell (missing cells too, with empty mean and std); numbers unrounded.
+    With `paper`, the paper's score of the cell's method and ablation (empty where it has none)."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(CSV_FIELDS)
+    writer.writerow(CSV_FIELDS + (CSV_PAPER_FIELDS if paper else ()))
     for task in table.tasks:
         best = table.best(task)
         for column in table.columns:
             cell = table.cell(task, column)
             fields = [task, column.label, column.method, column.variant_text]
             if cell is None:
-                writer.writerow(fields + ["", "", 0, 0, "", ""])
+                fields += ["", "", 0, 0, "", ""]
             else:
                 step = max(run.step for run in cell.runs)
-                writer.writerow(fields + [repr(cell.mean), repr(cell.std), cell.seeds, cell.episodes, step,
-                                          int(column in best)])
+                fields += [repr(cell.mean), repr(cell.std), cell.seeds, cell.episodes, step, int(column in best)]
+            if paper:
+                score = paper_scores.lookup(task, column)
+                fields += ["", "", "", ""] if score is None else [score.mean, score.std, score.steps, score.table]
+            writer.writerow(fields)
     return out.getvalue()
 
 
@@ -211,9 +235,9 @@ def _latex_label(column: Column) -> str:
     return f"{name} ({latex_escape(column.variant_text)})" if column.variant else name
 
 
-def to_latex(table: Table, decimals: int = 0) -> str:
+def to_latex(table: Table, decimals: int = 0, paper: bool = False) -> str:
     """A booktabs tabular in the paper's style: \\textbf{mean} $\\pm$ {\\scriptsize std}."""
-    lines = ["% Requires \\usepackage{booktabs}. " + caption(table),
+    lines = ["% Requires \\usepackage{booktabs}. " + caption(table, paper),
              "\\begin{tabular}{lr" + "c" * len(table.columns) + "}", "  \\toprule",
              "  " + " & ".join(["Task", "Steps", *map(_latex_label, table.columns)]) + " \\\\",
              "  \\midrule"]
@@ -227,16 +251,21 @@ def to_latex(table: Table, decimals: int = 0) -> str:
         cells = _row_cells(table, task, "---", fmt)
         steps = _steps_text(table, task).replace("–", "--").replace(MISSING, "---")
         lines.append("  " + " & ".join([latex_escape(task), steps, *cells]) + " \\\\")
+        if paper and (row := paper_row(table, task)):
+            paper_steps, scores = row
+            cells = ["---" if s is None else f"\\textit{{{s.mean:.0f}}} $\\pm$ {{\\scriptsize {s.std:.0f}}}"
+                     for s in scores]
+            lines.append("  " + " & ".join(["\\quad\\textit{paper}", paper_steps, *cells]) + " \\\\")
     lines += ["  \\bottomrule", "\\end{tabular}"]
     lines += [f"% Note: {note}" for note in table.notes]
     return "\n".join(lines) + "\n"
 
 
-def render(table: Table, fmt: str, decimals: int = 0) -> str:
+def render(table: Table, fmt: str, decimals: int = 0, paper: bool = False) -> str:
     if fmt == "md":
-        return to_markdown(table, decimals)
+        return to_markdown(table, decimals, paper)
     if fmt == "csv":
-        return to_csv(table)
+        return to_csv(table, paper)
     if fmt == "latex":
-        return to_latex(table, decimals)
+        return to_latex(table, decimals, paper)
     raise ValueError(f"unknown format {fmt!r}; formats: {', '.join(FORMATS)}")

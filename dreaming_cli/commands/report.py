@@ -21,7 +21,10 @@ from dreaming_cli.errors import UserError
 @click.option("--compare", is_flag=True,
               help="After the table, every column against the first (Dreaming) per task: difference, "
                    "bootstrap interval over seeds, Welch's t (md only).")
-def report(runs, step, fmt, episodes, decimals, out, compare):
+@click.option("--paper", is_flag=True,
+              help="Under each task, the paper's scores for the same methods and ablations (Tables I-IV; "
+                   "csv: four more fields per line).")
+def report(runs, step, fmt, episodes, decimals, out, compare, paper):
     """Tasks × methods table of RUNS (run directories, or folders searched for them).
 
     Each cell: mean ± std over seeds × the last --episodes evaluation episodes, with
@@ -44,7 +47,7 @@ def report(runs, step, fmt, episodes, decimals, out, compare):
     records, notes = load_runs(runs)
     table = tables.build_table(records, step=step, episodes=episodes)
     table.notes[:0] = notes
-    text = tables.render(table, fmt, decimals)
+    text = tables.render(table, fmt, decimals, paper)
     if compare:
         from dreaming_cli.analysis import compare as comparing
 
