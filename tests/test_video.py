@@ -186,6 +186,48 @@ def test_openloop_of_fresh_rollouts(smoke_run, tmp_path):
     assert len(read_video(out)) == 6
 
 
+def test_openloop_on_another_runs_episodes_compares_methods_on_the_same_frames(smoke_run, tmp_path):
+    """A dreamer checkpoint (64² frames) predicts a dreaming run's episode (stored at 72² for its
+    crops): the frames are resized to the checkpoint's size, the actions are that episode's."""
+    source = smoke_run("dreaming")
+    out = tmp_path / "same.mp4"
+    result = invoke("video", checkpoint(smoke_run("dreamer")), "--openloop", "--episodes-from", source,
+                    "--size", 64, "--context", 2, "--horizon", 4, "--out", out)
+    assert result.exit_code == 0, result.output
+    assert f"from {source / 'episodes'} (1 most recent episodes)" in " ".join(result.stderr.split())
+    assert len(read_video(out)) == 6
+    also = invoke("video", checkpoint(smoke_run("dreaming")), "--openloop", "--episodes-from", source / "episodes",
+                  "--size", 64, "--context", 2, "--horizon", 4, "--out", tmp_path / "own.mp4")
+    assert also.exit_code == 0, also.output
+
+
+def test_fit_frames_resizes_only_what_differs():
+    from dreaming_cli.video.sources import fit_frames
+
+    frames = np.full((3, 72, 72, 3), 200, np.uint8)
+    frames[:, :, :36] = 10  # left half dark
+    resized = fit_frames(frames, 64)
+    assert resized.shape == (3, 64, 64, 3) and resized.dtype == np.uint8
+    assert (resized[:, :, :30] == 10).all() and (resized[:, :, 34:] == 200).all()
+    assert fit_frames(resized, 64) is resized
+
+
+def test_episodes_of_another_task_are_refused_in_one_line(smoke_run, tmp_path):
+    other = tmp_path / "other-run"
+    shutil.copytree(smoke_run("dreaming") / "episodes", other / "episodes")
+    (other / "config.json").write_text('{"task": "cup-catch"}')
+    ckpt = checkpoint(smoke_run("dreaming"))
+    for args, message in (
+        (["--episodes-from", other], "is a run of cup-catch; the checkpoint's task is cartpole-balance"),
+        (["--episodes-from", tmp_path / "nowhere"], "is not a run directory or a folder of episodes"),
+        (["--episodes-from", other, "--fresh"], "--fresh and --episodes-from both choose the episodes"),
+        (["--episodes-from", tmp_path], "no readable episode of this task"),
+    ):
+        result = invoke("video", ckpt, "--openloop", "--out", tmp_path / "x.mp4", *args)
+        assert result.exit_code == 2, result.output
+        assert message in result.stderr and result.stderr.strip().count("\n") == 0
+
+
 def test_a_checkpoint_outside_its_run_needs_fresh_episodes(smoke_run, tmp_path):
     loose = tmp_path / "copy.pt"
     shutil.copyfile(checkpoint(smoke_run("dreaming")), loose)

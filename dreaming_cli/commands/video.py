@@ -9,11 +9,11 @@ import click
 from dreaming_cli.commands import SEED
 from dreaming_cli.errors import UserError
 
-OPENLOOP_ONLY = ("context", "horizon", "fresh", "every", "sample", "probe_steps")
+OPENLOOP_ONLY = ("context", "horizon", "fresh", "episodes_from", "every", "sample", "probe_steps")
 
 
 def _check(episodes: int, size: int, context: int, horizon: int, every: int, probe_steps: int,
-           fps: float | None, openloop: bool) -> None:
+           fps: float | None, openloop: bool, fresh: bool, episodes_from: Path | None) -> None:
     ctx = click.get_current_context()
     given = [f"--{name.replace('_', '-')}" for name in OPENLOOP_ONLY
              if ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT]
@@ -26,6 +26,8 @@ def _check(episodes: int, size: int, context: int, horizon: int, every: int, pro
             raise UserError(f"{name} must be at least {low}, got {value}")
     if fps is not None and fps <= 0:
         raise UserError(f"--fps must be positive, got {fps}")
+    if fresh and episodes_from is not None:
+        raise UserError("--fresh and --episodes-from both choose the episodes: pass one")
 
 
 @click.command("video")
@@ -43,18 +45,21 @@ def _check(episodes: int, size: int, context: int, horizon: int, every: int, pro
 @click.option("--horizon", type=int, default=45, show_default=True, help="--openloop: frames predicted open loop.")
 @click.option("--fresh", is_flag=True,
               help="--openloop: record new episodes of the policy instead of using the run's replay.")
+@click.option("--episodes-from", type=click.Path(path_type=Path), default=None,
+              help="--openloop: predict the last episodes of this run (of the same task) instead of the "
+                   "checkpoint's own, to compare checkpoints on the same frames.")
 @click.option("--every", type=int, default=5, show_default=True, help="--openloop: the PNG strip shows every Nth step.")
 @click.option("--sample", is_flag=True, help="--openloop: decode sampled latents instead of their means.")
 @click.option("--probe-steps", type=int, default=2000, show_default=True,
               help="--openloop: training steps of the probe decoder fitted for a checkpoint without one.")
-def video(checkpoint, episodes, size, out, seed, fps, device, openloop, context, horizon, fresh, every,
-          sample, probe_steps):
+def video(checkpoint, episodes, size, out, seed, fps, device, openloop, context, horizon, fresh, episodes_from,
+          every, sample, probe_steps):
     """Render CHECKPOINT's policy to an mp4 (default: the newest checkpoint under runs/).
 
     With --openloop: the model's open-loop predictions instead (the paper's Fig. 4), as an mp4
     and a PNG strip beside it: rows truth, prediction, error; context frames marked green.
     """
-    _check(episodes, size, context, horizon, every, probe_steps, fps, openloop)
+    _check(episodes, size, context, horizon, every, probe_steps, fps, openloop, fresh, episodes_from)
     if out is not None:
         from dreaming_cli.video.paths import check_output
 
@@ -78,8 +83,8 @@ def video(checkpoint, episodes, size, out, seed, fps, device, openloop, context,
     out = out or paths.default_output(path, "openloop" if openloop else "rollout", step)
     if openloop:
         _openloop(restored, out, console, episodes=episodes, size=size, seed=seed, fps=fps or 10.0,
-                  context=context, horizon=horizon, fresh=fresh, every=every, sample=sample,
-                  probe_steps=probe_steps)
+                  context=context, horizon=horizon, fresh=fresh, episodes_from=episodes_from, every=every,
+                  sample=sample, probe_steps=probe_steps)
     else:
         _rollout(restored, out, console, episodes=episodes, size=size, seed=seed, fps=fps)
 
@@ -125,7 +130,8 @@ def _rollout(restored, out: Path, console, *, episodes: int, size: int, seed: in
 
 
 def _openloop(restored, out: Path, console, *, episodes: int, size: int, seed: int, fps: float, context: int,
-              horizon: int, fresh: bool, every: int, sample: bool, probe_steps: int) -> None:
+              horizon: int, fresh: bool, episodes_from: Path | None, every: int, sample: bool,
+              probe_steps: int) -> None:
     from dreaming_cli.video import openloop_frames, sources
     from dreaming_cli.video.decoder import choose_decoder
     from dreaming_cli.video.openloop import predict
@@ -137,15 +143,23 @@ def _openloop(restored, out: Path, console, *, episodes: int, size: int, seed: i
 
     if fresh:
         recorded = sources.fresh_episodes(agent, _env(restored, seed), episodes, min_frames=steps)
+        source = "fresh rollouts"
+    elif episodes_from is not None:
+        held = sources.other_replay(episodes_from, task=restored.cfg.task, action_dim=agent.action_dim)
+        recorded = sources.recorded_episodes(held, episodes, min_frames=steps)
+        for episode in recorded:
+            episode["image"] = sources.fit_frames(episode["image"], restored.cfg.render_size)
+        source = f"{held.directory} ({len(recorded)} most recent episodes)"
     else:
         try:
             held = replay()
         except UserError as exc:
             raise UserError(f"{exc}; pass --fresh to record new episodes") from exc
         recorded = sources.recorded_episodes(held, episodes, min_frames=steps)
-        if len(recorded) < episodes:
-            console.print(f"The replay holds only {len(recorded)} episode(s) of {steps} frames or more; "
-                          "using those", highlight=False)
+        source = f"the replay ({len(recorded)} most recent episodes)"
+    if len(recorded) < episodes:
+        console.print(f"The replay holds only {len(recorded)} episode(s) of {steps} frames or more; "
+                      "using those", highlight=False)
     chosen = choose_decoder(restored, replay=replay, probe_steps=probe_steps, seed=seed, console=console)
     predictions = [predict(agent.world_model, agent.objective, chosen.decoder, e["image"], e["action"],
                            context=context, horizon=horizon, sample=sample) for e in recorded]
@@ -157,7 +171,6 @@ def _openloop(restored, out: Path, console, *, episodes: int, size: int, seed: i
                 writer.append(openloop_frames.video_frame(prediction, t, size=size, header=header, title=title))
     png = out.with_suffix(".png")
     write_png(png, openloop_frames.figure(predictions, every=every, title="  ".join(title)))
-    source = "fresh rollouts" if fresh else f"the replay ({len(recorded)} most recent episodes)"
     console.print(f"Decoded with {chosen.description}", highlight=False)
     console.print(f"Wrote {out} ({writer.frames} frames: {len(predictions)} episode(s) of {context} context + "
                   f"{horizon} predicted, from {source}) and the strip {png}", highlight=False)
