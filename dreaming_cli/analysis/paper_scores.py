@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from dreaming_cli.agent.objectives import registry
 from dreaming_cli.analysis.runs import ABLATION_KEYS, Column
 
 
@@ -47,9 +48,8 @@ _TABLE_I: dict[str, tuple[tuple[int, int], tuple[int, int], tuple[int, int]]] = 
     "cheetah-run": ((566, 118), (781, 132), (303, 174)),
     "hopper-hop": ((78, 55), (172, 114), (25, 29)),
 }
-_TABLE_I_METHODS = ("dreaming", "dreamer", "dreamer-nce")
 
-# Tables II–IV: Dreaming's variants -> {task: (mean, std)} on the three ablation tasks.
+# Tables II–IV: Dreaming's (registry.DEFAULT's) variants -> {task: (mean, std)} on the three ablation tasks.
 _ABLATIONS: dict[tuple[str, Variant], dict[str, tuple[int, int]]] = {
     ("II", (("objective.contrast_dynamics", "shared"),)): {
         "cup-catch": (575, 449), "reacher-hard": (232, 370), "finger-turn-hard": (263, 369)},
@@ -72,11 +72,11 @@ def _scores() -> dict[tuple[str, str, Variant], PaperScore]:
     scores: dict[tuple[str, str, Variant], PaperScore] = {}
     for task, row in _TABLE_I.items():
         steps = _STEPS.get(task, _DEFAULT_STEPS)
-        for method, (mean, std) in zip(_TABLE_I_METHODS, row):
+        for method, (mean, std) in zip(registry.PAPER_METHODS, row, strict=True):
             scores[(task, method, ())] = PaperScore(mean, std, steps, "I")
     for (table, variant), rows in _ABLATIONS.items():
         for task, (mean, std) in rows.items():
-            scores[(task, "dreaming", variant)] = PaperScore(mean, std, _STEPS.get(task, _DEFAULT_STEPS), table)
+            scores[(task, registry.DEFAULT, variant)] = PaperScore(mean, std, _STEPS.get(task, _DEFAULT_STEPS), table)
     return scores
 
 

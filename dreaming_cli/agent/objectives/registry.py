@@ -118,3 +118,5 @@ register(Method(
 ))
 DEFAULT = names()[0]
 """The method a run uses unless told otherwise: Dreaming."""
+PAPER_METHODS = names()[:3]
+"""The paper's three columns of Table I, in its order (registered first, above)."""
