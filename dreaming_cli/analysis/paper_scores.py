@@ -68,15 +68,18 @@ _ABLATIONS: dict[tuple[str, Variant], dict[str, tuple[int, int]]] = {
 }
 
 
+def _steps(task: str) -> int:
+    return _STEPS.get(task, _DEFAULT_STEPS)
+
+
 def _scores() -> dict[tuple[str, str, Variant], PaperScore]:
     scores: dict[tuple[str, str, Variant], PaperScore] = {}
     for task, row in _TABLE_I.items():
-        steps = _STEPS.get(task, _DEFAULT_STEPS)
         for method, (mean, std) in zip(registry.PAPER_METHODS, row, strict=True):
-            scores[(task, method, ())] = PaperScore(mean, std, steps, "I")
+            scores[(task, method, ())] = PaperScore(mean, std, _steps(task), "I")
     for (table, variant), rows in _ABLATIONS.items():
         for task, (mean, std) in rows.items():
-            scores[(task, registry.DEFAULT, variant)] = PaperScore(mean, std, _STEPS.get(task, _DEFAULT_STEPS), table)
+            scores[(task, registry.DEFAULT, variant)] = PaperScore(mean, std, _steps(task), table)
     return scores
 
 

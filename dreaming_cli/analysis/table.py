@@ -11,7 +11,7 @@ import csv
 import dataclasses
 import io
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from dreaming_cli.agent.objectives import registry as objectives
 from dreaming_cli.analysis import paper_scores
@@ -154,13 +154,15 @@ def caption(table: Table, paper: bool = False) -> str:
     return f"{text} {PAPER_CAPTION}" if paper else text
 
 
-def paper_row(table: Table, task: str) -> tuple[str, list[paper_scores.PaperScore | None]] | None:
-    """The paper's steps and scores under `task`'s columns; None where it has none of them."""
+def paper_row(table: Table, task: str, missing: str,
+              fmt: Callable[[paper_scores.PaperScore], str]) -> tuple[str, list[str]] | None:
+    """The paper's steps and its scores under `task`'s columns, each `fmt(score)` or `missing`;
+    None where the paper has none of them."""
     scores = [paper_scores.lookup(task, column) for column in table.columns]
     present = [s for s in scores if s is not None]
     if not present:
         return None
-    return format_steps(max(s.steps for s in present)), scores
+    return format_steps(max(s.steps for s in present)), [missing if s is None else fmt(s) for s in scores]
 
 
 def to_markdown(table: Table, decimals: int = 0, paper: bool = False) -> str:
@@ -172,10 +174,9 @@ def to_markdown(table: Table, decimals: int = 0, paper: bool = False) -> str:
 
     for task in table.tasks:
         lines.append(_md_row([task, _steps_text(table, task), *_row_cells(table, task, MISSING, fmt)]))
-        if paper and (row := paper_row(table, task)):
-            steps, scores = row
-            cells = [MISSING if s is None else f"{s.mean:.0f} ± {s.std:.0f}" for s in scores]
-            lines.append(_md_row([f"{task} (paper)", steps, *cells]))
+        if paper and (row := paper_row(table, task, MISSING, lambda s: f"{s.mean:.0f} ± {s.std:.0f}")):
+            paper_steps, cells = row
+            lines.append(_md_row([f"{task} (paper)", paper_steps, *cells]))
     if table.notes:
         lines += ["", "Notes:", *(f"- {note}" for note in table.notes)]
     return "\n".join(lines) + "\n"
@@ -235,6 +236,10 @@ def _latex_label(column: Column) -> str:
     return f"{name} ({latex_escape(column.variant_text)})" if column.variant else name
 
 
+def _latex_paper_score(score: paper_scores.PaperScore) -> str:
+    return f"\\textit{{{score.mean:.0f}}} $\\pm$ {{\\scriptsize {score.std:.0f}}}"
+
+
 def to_latex(table: Table, decimals: int = 0, paper: bool = False) -> str:
     """A booktabs tabular in the paper's style: \\textbf{mean} $\\pm$ {\\scriptsize std}."""
     lines = ["% Requires \\usepackage{booktabs}. " + caption(table, paper),
@@ -251,10 +256,8 @@ def to_latex(table: Table, decimals: int = 0, paper: bool = False) -> str:
         cells = _row_cells(table, task, "---", fmt)
         steps = _steps_text(table, task).replace("–", "--").replace(MISSING, "---")
         lines.append("  " + " & ".join([latex_escape(task), steps, *cells]) + " \\\\")
-        if paper and (row := paper_row(table, task)):
-            paper_steps, scores = row
-            cells = ["---" if s is None else f"\\textit{{{s.mean:.0f}}} $\\pm$ {{\\scriptsize {s.std:.0f}}}"
-                     for s in scores]
+        if paper and (row := paper_row(table, task, "---", _latex_paper_score)):
+            paper_steps, cells = row
             lines.append("  " + " & ".join(["\\quad\\textit{paper}", paper_steps, *cells]) + " \\\\")
     lines += ["  \\bottomrule", "\\end{tabular}"]
     lines += [f"% Note: {note}" for note in table.notes]
