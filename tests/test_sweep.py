@@ -13,7 +13,7 @@ import pytest
 from dreaming_cli.config import build_config, to_dict
 from dreaming_cli.errors import UserError
 from dreaming_cli.sweep.grid import load_sweep
-from dreaming_cli.sweep.launch import RunState, to_run
+from dreaming_cli.sweep.launch import THREAD_VARS, RunState, thread_env, to_run
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_TASKS = [
@@ -192,3 +192,23 @@ def test_the_cpu_grids_are_the_study_of_issue_12(tmp_path):
         "shared": {"objective.contrast_dynamics": "shared"}, "augment-none": {"objective.augment": "none"}}
     for sweep in (easy, compare, ablations):
         assert {r.preset for r in sweep.runs} == {"cpu"}
+
+
+@pytest.mark.parametrize("exported, threads, torch_threads", [
+    ({}, 1, 1),                           # the grid's cpus_per_run
+    ({"OMP_NUM_THREADS": "2"}, 1, 2),     # the user's count wins over it, in both variables
+    ({"MKL_NUM_THREADS": "2"}, 1, 2),
+    ({}, None, None),                     # neither: torch's own default, untouched
+])
+def test_a_run_gets_the_thread_count_asked_for(exported, threads, torch_threads):
+    """torch takes MKL_NUM_THREADS over OMP_NUM_THREADS, so an exported OMP_NUM_THREADS=2 beside
+    a defaulted MKL_NUM_THREADS=1 ran one thread: both must carry the same count."""
+    base = {k: v for k, v in os.environ.items() if k not in THREAD_VARS}
+    env = thread_env({**base, **exported}, threads)
+    if torch_threads is None:
+        assert not any(name in env for name in THREAD_VARS)
+        return
+    assert {env[name] for name in THREAD_VARS} == {str(torch_threads)}
+    got = subprocess.run([sys.executable, "-c", "import torch; print(torch.get_num_threads())"],
+                         env=env, capture_output=True, text=True, check=True).stdout
+    assert int(got) == torch_threads

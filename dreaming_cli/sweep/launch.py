@@ -12,7 +12,7 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from dreaming_cli.errors import CheckpointError, UserError
@@ -66,14 +66,29 @@ def command(spec: RunSpec) -> list[str]:
     return [sys.executable, "-m", "dreaming_cli", *spec.train_args()]
 
 
+THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def thread_env(environ: Mapping[str, str], threads: int | None) -> dict[str, str]:
+    """The run's environment with torch's intra-op threads set: the count the user exported in
+    either variable wins, else `threads` (the sweep's cpus_per_run). Both variables get the same
+    value because torch takes MKL_NUM_THREADS over OMP_NUM_THREADS: a user's OMP_NUM_THREADS=2
+    beside a default MKL_NUM_THREADS=1 would run one thread."""
+    env = dict(environ)
+    chosen = next((env[name] for name in THREAD_VARS if env.get(name)), None)
+    if chosen is None and threads:
+        chosen = str(threads)
+    if chosen is not None:
+        for name in THREAD_VARS:
+            env.setdefault(name, chosen)
+    return env
+
+
 def execute(spec: RunSpec, threads: int | None = None) -> tuple[int, float]:
     """Run one training subprocess to its end, its stdout and stderr appended to train.log.
     Returns (exit code, seconds). Called in a worker thread, or inside a Ray task."""
     spec.logdir.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ)
-    if threads:  # torch's intra-op threads; a value the user exported wins
-        env.setdefault("OMP_NUM_THREADS", str(threads))
-        env.setdefault("MKL_NUM_THREADS", str(threads))
+    env = thread_env(os.environ, threads)
     cmd = command(spec)
     started = time.perf_counter()
     with open(spec.logdir / LOG_FILE, "ab") as log:
