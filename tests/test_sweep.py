@@ -32,9 +32,9 @@ set = {{ "env.fast_render" = true }}
 """
 
 
-def dreaming(*args, timeout: float = 300) -> subprocess.CompletedProcess:
+def dreaming(*args, timeout: float = 300, env: dict | None = None) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "dreaming_cli", *map(str, args)], check=False, capture_output=True,
-                          text=True, timeout=timeout, env={**os.environ, "COLUMNS": "200"})
+                          text=True, timeout=timeout, env={**(os.environ if env is None else env), "COLUMNS": "200"})
 
 
 def write(tmp_path: Path, text: str) -> Path:
@@ -212,3 +212,12 @@ def test_a_run_gets_the_thread_count_asked_for(exported, threads, torch_threads)
     got = subprocess.run([sys.executable, "-c", "import torch; print(torch.get_num_threads())"],
                          env=env, capture_output=True, text=True, check=True).stdout
     assert int(got) == torch_threads
+
+
+def test_the_plan_says_how_many_torch_threads_each_run_gets(tmp_path):
+    grid = write(tmp_path, TINY.format(methods='["dreaming"]'))  # cpus_per_run = 1
+    base = {k: v for k, v in os.environ.items() if k not in THREAD_VARS}
+    for exported, says in (({}, "1 torch thread each"), ({"OMP_NUM_THREADS": "2"}, "2 torch threads each")):
+        result = dreaming("sweep", grid, "--root", tmp_path / "runs", "--dry-run", env={**base, **exported})
+        assert result.returncode == 0, result.stderr
+        assert f"on local, 1 at a time, {says}" in result.stdout

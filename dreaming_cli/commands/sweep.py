@@ -41,7 +41,9 @@ def sweep(grid, backend, workers, root, address, only, dry_run):
         run_local,
         run_ray,
         run_state,
+        thread_env,
         to_run,
+        torch_threads,
     )
 
     plan = load_sweep(grid, root)
@@ -49,17 +51,25 @@ def sweep(grid, backend, workers, root, address, only, dry_run):
         plan = plan.select(only)
     states = {spec: run_state(spec) for spec in plan.runs}
     todo = to_run(plan.runs, states)
+    if backend == "local":
+        workers = workers or 1
+        threads = max(1, int(plan.cpus_per_run or (os.cpu_count() or 1) / workers))
+        each = torch_threads(thread_env(os.environ, threads))
+        where = f"local, {workers} at a time, {each} torch thread{'s' * (each != 1)} each, on {os.cpu_count()} CPUs"
+    else:
+        where = backend
     console = Console()
     if dry_run:
         _print_wide(console, _plan_table(plan.runs, states))
         if plan.runs:
             console.print("e.g. " + " ".join(command(plan.runs[0])), highlight=False, soft_wrap=True)
-        console.print(f"{len(todo)} of {len(plan.runs)} runs to run; nothing started (--dry-run)", highlight=False)
+        console.print(f"{len(todo)} of {len(plan.runs)} runs to run on {where}; nothing started (--dry-run)",
+                      highlight=False)
         return
     skipped = [spec for spec in plan.runs if spec not in todo]
     err = Console(stderr=True)
     err.print(f"sweep {grid}: {len(plan.runs)} runs, {len(skipped)} already finished, "
-              f"{len(todo)} to run on {backend}", highlight=False)
+              f"{len(todo)} to run on {where}", highlight=False)
     done = [0]
 
     def report(result) -> None:
@@ -69,9 +79,7 @@ def sweep(grid, backend, workers, root, address, only, dry_run):
                   f"in {result.seconds:.0f} s {result.error}".rstrip(), highlight=False)
 
     if backend == "local":
-        workers = workers or 1
-        cpus = plan.cpus_per_run or (os.cpu_count() or 1) / workers
-        results = run_local(todo, workers=workers, threads=max(1, int(cpus)), report=report) if todo else []
+        results = run_local(todo, workers=workers, threads=threads, report=report) if todo else []
     else:
         cpus = plan.cpus_per_run if plan.cpus_per_run is not None else 1
         local_cpus = max(1, round(workers * cpus)) if workers and not address else None

@@ -84,6 +84,14 @@ def thread_env(environ: Mapping[str, str], threads: int | None) -> dict[str, str
     return env
 
 
+def torch_threads(env: Mapping[str, str]) -> int | None:
+    """The intra-op thread count torch will take from `env` (MKL_NUM_THREADS first); None: its default."""
+    for name in reversed(THREAD_VARS):
+        if env.get(name, "").isdigit():
+            return int(env[name])
+    return None
+
+
 def execute(spec: RunSpec, threads: int | None = None) -> tuple[int, float]:
     """Run one training subprocess to its end, its stdout and stderr appended to train.log.
     Returns (exit code, seconds). Called in a worker thread, or inside a Ray task."""
