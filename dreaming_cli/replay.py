@@ -85,6 +85,14 @@ class _FlatArray:
         return np.frombuffer(buffer, self.dtype).reshape(-1, *self.item_shape)
 
 
+def count_episodes(directory: Path) -> int:
+    """Episode files in `directory`, by name (none are read): what a run has collected so far."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        return 0
+    return sum(1 for path in directory.iterdir() if _FILE_RE.match(path.name))
+
+
 class Replay:
     """Episodes on disk plus uniform sampling of fixed-length sequences that stay inside one episode."""
 

@@ -221,3 +221,27 @@ def test_the_plan_says_how_many_torch_threads_each_run_gets(tmp_path):
         result = dreaming("sweep", grid, "--root", tmp_path / "runs", "--dry-run", env={**base, **exported})
         assert result.returncode == 0, result.stderr
         assert f"on local, 1 at a time, {says}" in result.stdout
+
+
+def test_a_run_stopped_before_its_first_checkpoint_is_resumed_with_its_episodes(tmp_path):
+    """A kill in the prefill leaves episodes and no checkpoint: the plan says so and the rerun keeps them."""
+    grid = write(tmp_path, TINY.format(methods='["dreaming"]'))
+    first = dreaming("sweep", grid, "--root", tmp_path / "first")
+    assert first.returncode == 0, first.stdout + first.stderr
+    episode = min((tmp_path / "first" / "cartpole-balance" / "dreaming" / "seed0" / "episodes").glob("*.npz"))
+    cut = tmp_path / "cut" / "cartpole-balance" / "dreaming" / "seed0"
+    (cut / "episodes").mkdir(parents=True)
+    kept = cut / "episodes" / episode.name
+    kept.write_bytes(episode.read_bytes())  # a real prefill episode, as a kill before the first checkpoint leaves it
+
+    plan = dreaming("sweep", grid, "--root", tmp_path / "cut", "--dry-run")
+    assert plan.returncode == 0, plan.stderr
+    row = next(line for line in plan.stdout.splitlines() if "cartpole-balance/dreaming/seed0" in line)
+    assert "partial: 1 episode, no checkpoint yet" in row and "resume" in row
+    assert "1 of 1 runs to run" in plan.stdout
+
+    result = dreaming("sweep", grid, "--root", tmp_path / "cut")
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert kept.read_bytes() == episode.read_bytes()
+    episodes = sorted(p.name for p in (cut / "episodes").glob("*.npz"))
+    assert episodes[0] == episode.name and len(episodes) > 1  # collection went on after it

@@ -113,9 +113,7 @@ def _plan_table(runs, states):
     action = {"new": "run", "partial": "resume", "finished": "skip"}
     for spec in runs:
         state = states[spec]
-        disk = f"step {state.step}" if state.kind != "new" else "—"
-        table.add_row(spec.name, str(spec.steps), f"{state.kind} {disk}".replace("new —", "nothing"),
-                      action[state.kind])
+        table.add_row(spec.name, str(spec.steps), state.describe(), action[state.kind])
     return table
 
 

@@ -26,8 +26,18 @@ class RunState:
     """What is on disk for a run before the sweep touches it."""
 
     kind: str
-    """'new', 'partial' (a checkpoint short of its steps) or 'finished'."""
+    """'new', 'partial' (a checkpoint short of its steps, or episodes before the first
+    checkpoint) or 'finished'."""
     step: int = 0
+    episodes: int = 0
+    """Episode files on disk when no checkpoint is there yet (a run stopped in its prefill)."""
+
+    def describe(self) -> str:
+        if self.kind == "new":
+            return "nothing"
+        if self.step == 0 and self.episodes:
+            return f"partial: {self.episodes} episode{'s' * (self.episodes != 1)}, no checkpoint yet"
+        return f"{self.kind} step {self.step}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,11 +51,13 @@ class RunResult:
 
 
 def run_state(spec: RunSpec) -> RunState:
+    from dreaming_cli.replay import count_episodes
     from dreaming_cli.training.checkpoint import CheckpointDir, load_checkpoint
 
     latest = CheckpointDir(spec.logdir / "checkpoints", keep=None).latest()
-    if latest is None:
-        return RunState("new")
+    if latest is None:  # a rerun keeps the episodes (`Trainer.run_training`)
+        episodes = count_episodes(spec.logdir / "episodes")
+        return RunState("partial", episodes=episodes) if episodes else RunState("new")
     try:
         counters = load_checkpoint(latest)["counters"]
     except CheckpointError:  # `dreaming train` reports it in the run's log
