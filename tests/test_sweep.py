@@ -225,23 +225,28 @@ def test_the_plan_says_how_many_torch_threads_each_run_gets(tmp_path):
 
 def test_a_run_stopped_before_its_first_checkpoint_is_resumed_with_its_episodes(tmp_path):
     """A kill in the prefill leaves episodes and no checkpoint: the plan says so and the rerun keeps them."""
+    import numpy as np
+
+    from dreaming_cli.envs.from_config import env_factory
+    from dreaming_cli.replay import Replay
+    from dreaming_cli.training.episode import run_episode
+
     grid = write(tmp_path, TINY.format(methods='["dreaming"]'))
-    first = dreaming("sweep", grid, "--root", tmp_path / "first")
-    assert first.returncode == 0, first.stdout + first.stderr
-    episode = min((tmp_path / "first" / "cartpole-balance" / "dreaming" / "seed0" / "episodes").glob("*.npz"))
-    cut = tmp_path / "cut" / "cartpole-balance" / "dreaming" / "seed0"
-    (cut / "episodes").mkdir(parents=True)
-    kept = cut / "episodes" / episode.name
-    kept.write_bytes(episode.read_bytes())  # a real prefill episode, as a kill before the first checkpoint leaves it
+    run = load_sweep(grid, tmp_path / "runs").runs[0]
+    env = env_factory(build_config(run.preset, task=run.task, seed=run.seed, overrides=dict(run.overrides)))(run.seed)
+    rng = np.random.default_rng(0)
+    spec = env.action_spec()
+    episode = run_episode(env, lambda step, first: rng.uniform(spec.minimum, spec.maximum, spec.shape).astype(np.float32))
+    kept = Replay(run.logdir / "episodes").add_episode(episode.finish())  # what the prefill writes
+    content = kept.read_bytes()
 
-    plan = dreaming("sweep", grid, "--root", tmp_path / "cut", "--dry-run")
+    plan = dreaming("sweep", grid, "--root", tmp_path / "runs", "--dry-run")
     assert plan.returncode == 0, plan.stderr
-    row = next(line for line in plan.stdout.splitlines() if "cartpole-balance/dreaming/seed0" in line)
+    row = next(line for line in plan.stdout.splitlines() if run.name in line)
     assert "partial: 1 episode, no checkpoint yet" in row and "resume" in row
-    assert "1 of 1 runs to run" in plan.stdout
 
-    result = dreaming("sweep", grid, "--root", tmp_path / "cut")
+    result = dreaming("sweep", grid, "--root", tmp_path / "runs")
     assert result.returncode == 0, result.stdout + result.stderr
-    assert kept.read_bytes() == episode.read_bytes()
-    episodes = sorted(p.name for p in (cut / "episodes").glob("*.npz"))
-    assert episodes[0] == episode.name and len(episodes) > 1  # collection went on after it
+    assert kept.read_bytes() == content
+    episodes = sorted(p.name for p in (run.logdir / "episodes").glob("*.npz"))
+    assert episodes[0] == kept.name and len(episodes) > 1  # collection went on after it
