@@ -16,7 +16,7 @@ output, or skipped saying why) in one JSON and one table, so one failure costs n
    evaluations included, one final evaluation episode instead of ten), env steps/s of the whole
    command, start-up included.
 
-`--tiny` shrinks every stage to the smoke preset's sizes (a 4 × 10 batch, 400 env steps,
+`--tiny` shrinks every stage to the smoke preset's sizes (its 4 × 8 batch, 400 env steps,
 `--envs 1 2`), for a dry run of the kit on the CPU.
 """
 from __future__ import annotations
@@ -33,6 +33,8 @@ from pathlib import Path
 
 from rich.console import Console
 from rich.table import Table
+
+from dreaming_cli.config import build_config
 
 ROOT = Path(__file__).resolve().parents[1]
 GOAL_ENV_STEPS_PER_S = 300.0
@@ -84,7 +86,10 @@ def update_variants(methods: list[str]) -> list[tuple[str, list[str]]]:
 
 
 def updates(*, device: str, tiny: bool, methods: list[str], repeats: int, timeout: float) -> list[dict]:
-    size = ["--preset", "smoke", "--batch", "4", "--length", "10"] if tiny else ["--batch", "50", "--length", "50"]
+    size = ["--batch", "50", "--length", "50"]
+    if tiny:  # the smoke preset's own batch, so the compile stage's graphs are the suite's
+        smoke = build_config("smoke", {}).train
+        size = ["--preset", "smoke", "--batch", str(smoke.batch_size), "--length", str(smoke.seq_len)]
     records = []
     for name, flags in update_variants(methods):
         cmd = [sys.executable, "-m", "benchmarks.update_speed", *flags, *size, "--device", device,

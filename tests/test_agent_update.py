@@ -31,18 +31,18 @@ VARIANTS = {
 }
 
 
-def make(overrides: dict | None = None, seed: int = 0):
+def make(overrides: dict | None = None, seed: int = 0, action_dim: int = ACTION_DIM):
     torch.manual_seed(seed)
     cfg = build_config("smoke", overrides or {})
-    return cfg, build_agent(cfg, action_dim=ACTION_DIM, device="cpu")
+    return cfg, build_agent(cfg, action_dim=action_dim, device="cpu")
 
 
-def smoke_batch(cfg, seed: int = 0) -> Batch:
+def smoke_batch(cfg, seed: int = 0, action_dim: int = ACTION_DIM) -> Batch:
     g = torch.Generator().manual_seed(seed)
     b, l, s = cfg.train.batch_size, cfg.train.seq_len, cfg.render_size
     return Batch(
         image=torch.randint(0, 256, (b, l, s, s, 3), dtype=torch.uint8, generator=g),
-        action=torch.rand(b, l, ACTION_DIM, generator=g) * 2 - 1,
+        action=torch.rand(b, l, action_dim, generator=g) * 2 - 1,
         reward=torch.randn(b, l, generator=g),
     )
 
@@ -257,16 +257,16 @@ def test_actor_warmup_update_leaves_the_actor_and_trains_the_rest():
     assert not same(actor, agent.behavior.actor)
 
 
-def test_compiled_rssm_steps_give_the_eager_update(monkeypatch):
-    """`train.compile`: the same losses as eager from the same weights and noise."""
-    import torch._inductor.config as inductor_config
-
-    monkeypatch.setattr(inductor_config, "fallback_random", True)  # eager's random streams
-    cfg, eager = make()
-    _, compiled = make({"train.compile": True})
+def test_compiled_rssm_steps_give_the_eager_update():
+    """`train.compile`: the same losses as eager from the same weights and seed (the compiled
+    steps draw eager's noise). The GPU kit's dry run (tests/test_gpu_check.py) compiles these
+    same graphs (smoke sizes, update_speed's 6 action dims), so it finds them in inductor's
+    cache when it runs after this test, as it does under `--dist loadfile`: one-test files last."""
+    cfg, eager = make(action_dim=6)
+    _, compiled = make({"train.compile": True}, action_dim=6)
     assert set(eager.state_dict()) == set(compiled.state_dict())
     compiled.load_state_dict(eager.state_dict())
-    batch = smoke_batch(cfg)
+    batch = smoke_batch(cfg, action_dim=6)
     torch.manual_seed(3)
     want = eager.update(batch)
     torch.manual_seed(3)

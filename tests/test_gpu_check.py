@@ -27,7 +27,7 @@ def test_the_kit_runs_every_stage_on_the_cpu_at_tiny_sizes(tmp_path):
     assert "passed" not in stages["cuda tests"] and "failed" not in stages["cuda tests"]
     for name in ("float32", "bf16", "compile"):
         update = stages[f"update dreaming {name}"]
-        assert update["status"] == "ok" and update["update_s"] > 0 and (update["batch"], update["length"]) == (4, 10)
+        assert update["status"] == "ok" and update["update_s"] > 0 and (update["batch"], update["length"]) == (4, 8)
     # One end-to-end run (two envs, the kit's parallel path; one env is the rest of the suite's).
     run = stages["end to end, envs=2"]
     assert run["status"] == "ok" and run["steps"] == 400 and run["env_steps_per_s"] > 0, run

@@ -113,7 +113,11 @@ def compile_steps(rssm: RSSM) -> None:
     """Replaces the RSSM's two step functions by their torch.compile'd versions, in place.
 
     Only the bound methods change, so parameters, state dicts and checkpoints stay as they are.
-    The filter, imagination and overshooting all go through these two functions.
+    The filter, imagination and overshooting all go through these two functions. The compiled
+    steps draw their noise from torch's generator as eager does (inductor's `fallback_random`),
+    so a seeded run makes the same draws with or without compile, and its losses can be checked
+    against eager's exactly (tests/test_agent_update.py).
     """
-    rssm.img_step = torch.compile(rssm.img_step)  # type: ignore[method-assign]
-    rssm.obs_step = torch.compile(rssm.obs_step)  # type: ignore[method-assign]
+    options = {"fallback_random": True}
+    rssm.img_step = torch.compile(rssm.img_step, options=options)  # type: ignore[method-assign]
+    rssm.obs_step = torch.compile(rssm.obs_step, options=options)  # type: ignore[method-assign]
