@@ -17,6 +17,9 @@ from dreaming_cli.agent.objectives import registry as objectives
 from dreaming_cli.config import build_config, parse_overrides
 from dreaming_cli.heap import retain_freed_memory
 
+ACTION_DIM = 6
+"""The synthetic batch's action size (the GPU kit's dry run and tests/test_agent_update.py share it)."""
+
 
 def synthetic_batch(batch: int, length: int, size: int, action_dim: int, device: str) -> Batch:
     g = torch.Generator().manual_seed(0)
@@ -34,7 +37,7 @@ def _sync(device: str) -> None:
 
 def time_update(
     method: str, *, preset: str = "paper", batch: int = 50, length: int = 50, repeats: int = 10,
-    warmup: int = 2, device: str = "cpu", probe: bool = False, action_dim: int = 6,
+    warmup: int = 2, device: str = "cpu", probe: bool = False, action_dim: int = ACTION_DIM,
     amp: bool = False, retain: bool = True, overrides: dict | None = None,
 ) -> dict:
     """Median seconds of `agent.update`, and of its world-model and behaviour parts.
@@ -93,7 +96,7 @@ def peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
 
 
-def update_flops(method: str, *, preset: str, batch: int, length: int, action_dim: int = 6,
+def update_flops(method: str, *, preset: str, batch: int, length: int, action_dim: int = ACTION_DIM,
                  probe: bool = False, overrides: dict | None = None) -> float:
     """FLOPs of one update, counted by torch's FlopCounterMode (matmuls and convolutions).
 

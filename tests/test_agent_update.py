@@ -12,6 +12,7 @@ from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.behavior import frozen
 from dreaming_cli.agent.build import build_agent
 from dreaming_cli.agent.objectives.terms import image_nll
+from benchmarks.update_speed import ACTION_DIM as KIT_ACTION_DIM
 from dreaming_cli.config import build_config
 
 
@@ -260,13 +261,13 @@ def test_actor_warmup_update_leaves_the_actor_and_trains_the_rest():
 def test_compiled_rssm_steps_give_the_eager_update():
     """`train.compile`: the same losses as eager from the same weights and seed (the compiled
     steps draw eager's noise). The GPU kit's dry run (tests/test_gpu_check.py) compiles these
-    same graphs (smoke sizes, update_speed's 6 action dims), so it finds them in inductor's
+    same graphs (smoke sizes, update_speed's action dims), so it finds them in inductor's
     cache when it runs after this test, as it does under `--dist loadfile`: one-test files last."""
-    cfg, eager = make(action_dim=6)
-    _, compiled = make({"train.compile": True}, action_dim=6)
+    cfg, eager = make(action_dim=KIT_ACTION_DIM)
+    _, compiled = make({"train.compile": True}, action_dim=KIT_ACTION_DIM)
     assert set(eager.state_dict()) == set(compiled.state_dict())
     compiled.load_state_dict(eager.state_dict())
-    batch = smoke_batch(cfg, action_dim=6)
+    batch = smoke_batch(cfg, action_dim=KIT_ACTION_DIM)
     torch.manual_seed(3)
     want = eager.update(batch)
     torch.manual_seed(3)
