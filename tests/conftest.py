@@ -1,10 +1,17 @@
 """Suite-wide settings: one torch thread per test process (2-core machines: threads fighting
 over the cores made the math tests 8× slower), headless GL chosen as the CLI would, and the
-`cuda` mark (pyproject.toml) skipped where torch sees no CUDA device."""
+`cuda` mark (pyproject.toml) skipped where torch sees no CUDA device, and benchmarks/ importable
+(it is not installed: the repo root is appended, so the installed dreaming_cli still comes first;
+here once, not in each test file, so no test depends on which file its worker collected first)."""
+import sys
+from pathlib import Path
+
 import pytest
 import torch
 
 from dreaming_cli.envs import gl
+
+sys.path.append(str(Path(__file__).resolve().parents[1]))
 
 
 def pytest_configure(config: pytest.Config) -> None:

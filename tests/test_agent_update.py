@@ -12,8 +12,9 @@ from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.behavior import frozen
 from dreaming_cli.agent.build import build_agent
 from dreaming_cli.agent.objectives.terms import image_nll
-from benchmarks.update_speed import ACTION_DIM as KIT_ACTION_DIM
 from dreaming_cli.config import build_config
+
+from benchmarks.update_speed import ACTION_DIM as KIT_ACTION_DIM
 
 
 ACTION_DIM = 2

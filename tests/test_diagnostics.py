@@ -1,16 +1,12 @@
 """The diagnostic scripts under benchmarks/ whose figures docs/results.md quotes: the parts their
 conclusions rest on, against the real physics and hand computations."""
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 from dm_control import suite
 
-# benchmarks/ is not installed; appended, so the installed dreaming_cli still comes first
-sys.path.append(str(Path(__file__).resolve().parents[1]))
-from benchmarks.model_ranking import copy_scene, spearman, true_return  # noqa: E402
-from benchmarks.reacher_targets import ridge_r2, target_offset  # noqa: E402
+from benchmarks.model_ranking import copy_scene, spearman, true_return
+from benchmarks.reacher_targets import ridge_r2, target_offset
 
 
 @pytest.mark.parametrize("domain,task", [("reacher", "easy"), ("cartpole", "balance"), ("ball_in_cup", "catch")])

@@ -5,8 +5,6 @@ from __future__ import annotations
 import json
 import random
 import shutil
-import sys
-from pathlib import Path
 
 import pytest
 
@@ -14,9 +12,7 @@ from dreaming_cli.config import build_config
 from dreaming_cli.training.run_dir import RunDir
 from dreaming_cli.commands.train import built_trainer
 
-# benchmarks/ is not installed; appended, so the installed dreaming_cli still comes first
-sys.path.append(str(Path(__file__).resolve().parents[1]))
-from benchmarks import soak  # noqa: E402
+from benchmarks import soak
 
 STEPS = 200
 
