@@ -19,7 +19,30 @@ def pytest_configure(config: pytest.Config) -> None:
     gl.select_gl_backend()
 
 
+# The files that take longest (`pytest -v -n 2 --dist loadfile --durations=0`, 2026-12-21: 160 s
+# down to 28 s each), longest first, the rest after them in their usual order. Under
+# `--no-loadscope-reorder` (the README's test command) xdist hands files to its workers in this
+# order, so both workers end together instead of one running a long file alone at the end.
+# test_gpu_check comes well after test_agent_update: the kit's compile stage then finds the
+# compile test's graphs in inductor's cache.
+LONGEST_FILES_FIRST = (
+    "test_train_cli.py", "test_sweep.py", "test_agent_update.py", "test_crash_resume.py",
+    "test_bad_input.py", "test_envs.py", "test_parallel.py", "test_gpu_check.py",
+    "test_analysis.py", "test_video.py", "test_fourth_objective.py", "test_tasks_cli.py",
+    "test_env_contract.py",
+)
+
+
+def longest_files_first(items: list[pytest.Item]) -> None:
+    def rank(item: pytest.Item) -> int:
+        name = item.path.name
+        return LONGEST_FILES_FIRST.index(name) if name in LONGEST_FILES_FIRST else len(LONGEST_FILES_FIRST)
+
+    items.sort(key=rank)  # stable: each file's tests keep their order, and stay together
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    longest_files_first(items)
     if torch.cuda.is_available():
         return
     skip = pytest.mark.skip(reason="needs a CUDA device (torch.cuda.is_available() is False)")
