@@ -263,7 +263,7 @@ def test_compiled_rssm_steps_give_the_eager_update():
     """`train.compile`: the same losses as eager from the same weights and seed (the compiled
     steps draw eager's noise). The GPU kit's dry run (tests/test_gpu_check.py) compiles these
     same graphs (smoke sizes, update_speed's action dims), so it finds them in inductor's
-    cache when it runs after this test, as it does under `--dist loadfile`: one-test files last."""
+    cache when it runs after this test, as tests/conftest.py orders the files."""
     cfg, eager = make(action_dim=KIT_ACTION_DIM)
     _, compiled = make({"train.compile": True}, action_dim=KIT_ACTION_DIM)
     assert set(eager.state_dict()) == set(compiled.state_dict())
