@@ -74,17 +74,12 @@ def profile(fn: Callable[[], None], warmup: int = 2) -> dict:
 
 
 def ours(method: str, batch: int, length: int) -> Callable[[], None]:
-    from benchmarks.update_speed import ACTION_DIM, synthetic_batch
-    from dreaming_cli.agent.build import build_agent
-    from dreaming_cli.config import build_config
+    from benchmarks.update_speed import benchmark_agent
     from dreaming_cli.heap import retain_freed_memory
 
     retain_freed_memory()  # as training on the CPU runs
-    cfg = build_config("paper", {"objective.method": method, "train.batch_size": batch,
-                                 "train.seq_len": length, "objective.probe_decoder": False})
-    torch.manual_seed(0)
-    agent = build_agent(cfg, action_dim=ACTION_DIM, device="cpu")
-    data = synthetic_batch(batch, length, cfg.render_size, ACTION_DIM, "cpu")
+    _, agent, data = benchmark_agent(method, preset="paper", batch=batch, length=length,
+                                     device="cpu")
     return lambda: agent.update(data, train_probe=False)
 
 

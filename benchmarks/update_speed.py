@@ -30,6 +30,19 @@ def synthetic_batch(batch: int, length: int, size: int, action_dim: int, device:
     )
 
 
+def benchmark_agent(method: str, *, preset: str, batch: int, length: int, device: str,
+                    probe: bool = False, action_dim: int = ACTION_DIM,
+                    overrides: dict | None = None):
+    """The config, a freshly built agent (seed 0) and a synthetic batch: what every benchmark of
+    one update starts from."""
+    cfg = build_config(preset, {"objective.method": method, "train.batch_size": batch,
+                                "train.seq_len": length, "objective.probe_decoder": probe,
+                                **(overrides or {})})
+    torch.manual_seed(0)
+    agent = build_agent(cfg, action_dim=action_dim, device=device)
+    return cfg, agent, synthetic_batch(batch, length, cfg.render_size, action_dim, device)
+
+
 def _sync(device: str) -> None:
     if device.startswith("cuda"):
         torch.cuda.synchronize()
@@ -47,12 +60,9 @@ def time_update(
     """
     if retain and device == "cpu":
         retain_freed_memory()
-    cfg = build_config(preset, {"objective.method": method, "train.batch_size": batch,
-                                "train.seq_len": length, "objective.probe_decoder": probe,
-                                "train.amp": amp, **(overrides or {})})
-    torch.manual_seed(0)
-    agent = build_agent(cfg, action_dim=action_dim, device=device)
-    data = synthetic_batch(batch, length, cfg.render_size, action_dim, device)
+    cfg, agent, data = benchmark_agent(method, preset=preset, batch=batch, length=length,
+                                       device=device, probe=probe, action_dim=action_dim,
+                                       overrides={"train.amp": amp, **(overrides or {})})
     totals, model_parts, faults = [], [], []
     original_step = agent._step
 
@@ -105,11 +115,9 @@ def update_flops(method: str, *, preset: str, batch: int, length: int, action_di
     """
     from torch.utils.flop_counter import FlopCounterMode
 
-    cfg = build_config(preset, {"objective.method": method, "train.batch_size": batch,
-                                "train.seq_len": length, "objective.probe_decoder": probe,
-                                **(overrides or {})})
-    agent = build_agent(cfg, action_dim=action_dim, device="cpu")
-    data = synthetic_batch(batch, length, cfg.render_size, action_dim, "cpu")
+    cfg, agent, data = benchmark_agent(method, preset=preset, batch=batch, length=length,
+                                       device="cpu", probe=probe, action_dim=action_dim,
+                                       overrides=overrides)
     agent.update(data)
     counter = FlopCounterMode(display=False)
     with counter:
