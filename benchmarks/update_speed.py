@@ -64,16 +64,18 @@ def time_update(
                                        device=device, probe=probe, action_dim=action_dim,
                                        overrides={"train.amp": amp, **(overrides or {})})
     totals, model_parts, faults = [], [], []
-    original_step = agent._step
+    original_backward = agent._backward
 
-    def timed_step(name, loss):  # the world-model part ends with its optimiser step
-        out = original_step(name, loss)
+    def timed_backward(name, loss):
+        # the world-model part ends with its gradient: in the joint order (the paper preset's)
+        # its optimiser steps at the update's end, with the actor's and the value's
+        out = original_backward(name, loss)
         if name == "model":
             _sync(device)
             model_parts.append(time.perf_counter() - start)
         return out
 
-    agent._step = timed_step
+    agent._backward = timed_backward
     for i in range(warmup + repeats):
         _sync(device)
         faults_before = minor_faults()

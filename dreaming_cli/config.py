@@ -22,6 +22,11 @@ from dreaming_cli.errors import ConfigError
 
 AUGMENTS = ("crop", "none", "jitter", "crop+jitter")
 EVAL_ACTIONS = ("mean", "sample-mode")
+UPDATE_ORDERS = ("joint", "sequential")
+ABSENT_MEANS: dict[str, Any] = {"optim.update_order": "sequential"}
+"""What a key reads as in a saved config written before the key existed, where that is not
+today's default: the behaviour the run had then (a key missing from this dict reads as its
+default, which for every other added key is the old behaviour)."""
 CONTRAST_DYNAMICS = ("linear", "shared")
 MAX_SEED = 2**31 - 1
 MAX_ENVS = 256
@@ -150,6 +155,12 @@ class OptimConfig:
     """Adam epsilon."""
     grad_clip: float = 100.0
     """Global gradient-norm clip per optimiser."""
+    update_order: str = "joint"
+    """When an update's optimisers step. `joint`, the official Dreamer v1 code's: the world
+    model's, the actor's and the value's gradients are all computed first, then all three step,
+    so imagination runs on the world model as it was before the update. `sequential`: the world
+    model steps first and the actor imagines on the stepped model (this project's only order
+    until 2026-12-21; every `cpu`-preset result in docs/results.md ran with it)."""
 
 
 @dataclass
@@ -281,6 +292,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         # 2.5× the largest true return and the actor chased its input gradient to a constant,
         # saturated action (docs/results.md). γ = 0.95 caps that amplification at 20×, not 100×.
         "behavior.discount": 0.95,
+        # The order every cpu-preset result of docs/results.md ran with (the code's only one
+        # then): the world model steps before the actor imagines. The paper preset has
+        # Dreamer v1's `joint` order.
+        "optim.update_order": "sequential",
     },
     "smoke": {
         # The whole loop in seconds, for tests. No shadows: rendering was most of a smoke run.
@@ -415,6 +430,8 @@ def validate(cfg: Config) -> None:
             f"Unknown contrast dynamics '{obj.contrast_dynamics}'. Choices: linear, shared",
         ),
         (obj.overshoot >= 0, "objective.overshoot must be ≥ 0"),
+        (cfg.optim.update_order in UPDATE_ORDERS,
+         f"Unknown optim.update_order '{cfg.optim.update_order}'. Choices: {', '.join(UPDATE_ORDERS)}"),
         (cfg.train.eval_action in EVAL_ACTIONS,
          f"Unknown train.eval_action '{cfg.train.eval_action}'. Choices: {', '.join(EVAL_ACTIONS)}"),
         (obj.probe_every > 0, "objective.probe_every must be positive"),
@@ -474,6 +491,10 @@ def from_dict(data: dict[str, Any]) -> Config:
             else:
                 set_value(cfg, prefix + key, value)
 
+    saved = flatten(data)
+    for key, value in ABSENT_MEANS.items():
+        if key not in saved:
+            set_value(cfg, key, value)
     fill(cfg, data, "")
     validate(cfg)
     return cfg

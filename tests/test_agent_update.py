@@ -128,29 +128,73 @@ def test_actor_step_changes_no_world_model_or_value_parameter():
     assert not same(before_actor, agent.behavior.actor)
 
 
-def test_update_actor_step_leaves_world_model_and_value_without_gradient(monkeypatch):
-    """The path `update` itself takes: at the actor's backward, no world-model, objective or
-    value parameter receives a gradient (`frozen` around the imagination)."""
-    cfg, agent = make()
-    original = agent._step
+@pytest.mark.parametrize("order", ["joint", "sequential"])
+def test_update_actor_step_leaves_world_model_and_value_without_gradient(monkeypatch, order):
+    """The path `update` itself takes: the actor's backward adds no gradient to a world-model,
+    objective or value parameter (`frozen` around the imagination). In the joint order those
+    hold their own gradients, not yet stepped, at that moment; they must come out unchanged."""
+    cfg, agent = make({"optim.update_order": order})
+    original = agent._backward
     seen = {}
+
+    def grads(params):
+        return [None if p.grad is None else p.grad.clone() for p in params]
 
     def spy(name, loss):
         watched = [p for m in (agent.world_model, agent.objective, agent.behavior.value)
                    for p in m.parameters()]
-        if name == "actor":
-            for p in watched:
-                p.grad = None
+        before = grads(watched) if name == "actor" else None
         norm = original(name, loss)
         if name == "actor":
-            seen["grads"] = [p.grad for p in watched]
+            seen["unchanged"] = all(
+                (a is None and b is None) or (a is not None and b is not None and torch.equal(a, b))
+                for a, b in zip(before, grads(watched)))
+            seen["model_grads"] = sum(g is not None for g in before)
             seen["actor"] = [p.grad for p in agent.behavior.actor.parameters()]
         return norm
 
-    monkeypatch.setattr(agent, "_step", spy)
+    monkeypatch.setattr(agent, "_backward", spy)
     agent.update(smoke_batch(cfg))
-    assert seen["grads"] and all(g is None for g in seen["grads"])
+    assert seen["unchanged"]
     assert all(g is not None for g in seen["actor"])
+    if order == "joint":  # the world model's gradient waits for the common step
+        assert seen["model_grads"] > 0
+
+
+def _after_one_update(order: str, model_lr: float) -> dict:
+    cfg, agent = make({"optim.update_order": order, "optim.model_lr": model_lr})
+    torch.manual_seed(1)
+    agent.update(smoke_batch(cfg))
+    return snapshot(agent.behavior.actor, agent.behavior.value)
+
+
+def test_joint_order_imagines_on_the_world_model_from_before_the_update():
+    """Dreamer v1's order: the actor's and the value's steps do not depend on the world
+    model's step in the same update (a model learning rate of 0 changes neither); in the
+    sequential order they do."""
+    joint, joint_still = _after_one_update("joint", 6e-4), _after_one_update("joint", 0.0)
+    assert all(torch.equal(a, b) for a, b in zip(joint, joint_still))
+    seq, seq_still = _after_one_update("sequential", 6e-4), _after_one_update("sequential", 0.0)
+    assert not all(torch.equal(a, b) for a, b in zip(seq, seq_still))
+    # with the model unstepped the two orders are the same update
+    assert all(torch.equal(a, b) for a, b in zip(joint_still, seq_still))
+
+
+def test_update_order_by_preset_and_for_configs_that_predate_it(tmp_path):
+    from dreaming_cli.commands.train import _check_same_run
+    from dreaming_cli.config import from_dict, to_dict
+    from dreaming_cli.errors import ConfigError
+
+    assert build_config("paper").optim.update_order == "joint"
+    assert build_config("cpu").optim.update_order == "sequential"
+    with pytest.raises(ConfigError, match="Unknown optim.update_order 'later'"):
+        build_config("smoke", {"optim.update_order": "later"})
+    saved = to_dict(build_config("cpu"))
+    del saved["optim"]["update_order"]
+    assert from_dict(saved).optim.update_order == "sequential"  # the order the run had
+    _check_same_run(saved, to_dict(build_config("cpu")), tmp_path)
+    with pytest.raises(ConfigError, match=r"different config \(optim\.update_order\)"):
+        _check_same_run(saved, to_dict(build_config("cpu", {"optim.update_order": "joint"})), tmp_path)
 
 
 def test_probe_decoder_gets_no_gradient_into_the_world_model():

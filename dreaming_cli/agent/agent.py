@@ -1,7 +1,8 @@
 """The agent: world model + one representation objective + behaviour learner (+ probe decoder).
 
 `act` is the policy; `update` is one gradient step of every part, top to bottom:
-world model (objective.loss), probe decoder on detached features, actor, value.
+world model (objective.loss), probe decoder on detached features, actor, value; the
+`update_order` says whether the world model steps before the actor imagines.
 """
 from __future__ import annotations
 
@@ -39,13 +40,13 @@ class Agent(nn.Module):
         self, *, world_model: WorldModel, objective: Objective, behavior: Behavior,
         probe: Decoder | None, model_lr: float, actor_lr: float, value_lr: float,
         probe_lr: float, eps: float, grad_clip: float, expl_noise: float, amp: bool = False,
-        eval_action: str = "mean",
+        eval_action: str = "mean", update_order: str = "joint",
     ):
         super().__init__()
         self.world_model, self.objective, self.behavior, self.probe = (
             world_model, objective, behavior, probe)
         self.grad_clip, self.expl_noise, self.amp = grad_clip, expl_noise, amp
-        self.eval_action = eval_action
+        self.eval_action, self.update_order = eval_action, update_order
         model_params = list(world_model.parameters()) + list(objective.parameters())
         adam = lambda params, lr: torch.optim.Adam(params, lr=lr, eps=eps)  # noqa: E731
         self.optimizers = {
@@ -94,13 +95,17 @@ class Agent(nn.Module):
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
-    def _step(self, name: str, loss: torch.Tensor) -> torch.Tensor:
+    def _backward(self, name: str, loss: torch.Tensor) -> torch.Tensor:
+        """The clipped gradient of `loss` in the parameters of optimiser `name`; its norm."""
         opt = self.optimizers[name]
         opt.zero_grad(set_to_none=True)
         loss.backward()
         params = [p for group in opt.param_groups for p in group["params"]]
-        norm = nn.utils.clip_grad_norm_(params, self.grad_clip)
-        opt.step()
+        return nn.utils.clip_grad_norm_(params, self.grad_clip)
+
+    def _step(self, name: str, loss: torch.Tensor) -> torch.Tensor:
+        norm = self._backward(name, loss)
+        self.optimizers[name].step()
         return norm
 
     @staticmethod
@@ -116,11 +121,16 @@ class Agent(nn.Module):
     ) -> dict[str, torch.Tensor]:
         """One step of every part. The caller's schedule says which: with `train_actor=False`
         (the actor warm-up) the actor is left as it is and imagination runs without a graph,
-        but the value still learns; with `train_probe=False` the probe decoder is left out."""
+        but the value still learns; with `train_probe=False` the probe decoder is left out.
+        With `update_order="joint"` (Dreamer v1's) the world model, actor and value step together
+        at the end, so imagination sees the world model from before this update; with
+        "sequential" each steps as soon as its gradient is in."""
+        joint = self.update_order == "joint"
+        step = self._backward if joint else self._step
         with self._autocast():
             model_loss, metrics, post, view = self.objective.loss(self.world_model, batch)
         self._check_finite(metrics)
-        metrics["grad/model"] = self._step("model", model_loss)
+        metrics["grad/model"] = step("model", model_loss)
         if self.probe is not None and train_probe:
             with self._autocast():
                 probe_loss = image_nll(self.probe, post.feat.detach(), view.detach())
@@ -136,8 +146,11 @@ class Agent(nn.Module):
             value_loss = self.behavior.value_loss(feat, returns, weight)
         self._check_finite({"loss/actor": actor_loss, "loss/value": value_loss})
         if train_actor:
-            metrics["grad/actor"] = self._step("actor", actor_loss)
-        metrics["grad/value"] = self._step("value", value_loss)
+            metrics["grad/actor"] = step("actor", actor_loss)
+        metrics["grad/value"] = step("value", value_loss)
+        if joint:
+            for name in ("model", "actor", "value") if train_actor else ("model", "value"):
+                self.optimizers[name].step()
         metrics.update({
             "loss/actor": actor_loss, "loss/value": value_loss,
             "imagine/return": returns.mean(), "imagine/action_std": self._action_std(feat),

@@ -13,7 +13,7 @@ import click
 from dreaming_cli.agent.objectives import registry as objectives
 from dreaming_cli.commands import SEED
 from dreaming_cli.config import (
-    PRESETS, Config, build_config, flatten, from_dict, parse_overrides, to_dict,
+    ABSENT_MEANS, PRESETS, Config, build_config, flatten, from_dict, parse_overrides, to_dict,
 )
 from dreaming_cli.errors import ConfigError, UserError
 from dreaming_cli.training.run_dir import RunDir, default_run_dir
@@ -28,9 +28,9 @@ MAY_CHANGE_ON_RESUME = ("train.steps", "device")
 
 def _check_same_run(saved: dict, new: dict, run_root: Path) -> None:
     """A run directory resumes only the run it holds (up to MAY_CHANGE_ON_RESUME). A key its
-    config.json lacks was added to the code after the run started, and reads as its default,
-    the behaviour the run had (`train.envs`: 1)."""
-    a, b = {**flatten(to_dict(Config())), **flatten(saved)}, flatten(new)
+    config.json lacks was added to the code after the run started, and reads as the behaviour
+    the run had: its default (`train.envs`: 1) or its entry in ABSENT_MEANS."""
+    a, b = {**flatten(to_dict(Config())), **ABSENT_MEANS, **flatten(saved)}, flatten(new)
     differ = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in MAY_CHANGE_ON_RESUME)
     if differ:
         raise ConfigError(
