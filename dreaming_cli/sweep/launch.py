@@ -155,7 +155,12 @@ def run_ray(specs: Sequence[RunSpec], *, address: str | None, workers: int | Non
         raise UserError("--backend ray needs Ray: pip install 'dreaming[ray]' (or pip install 'ray>=2.9')") from None
     started_here = not ray.is_initialized()
     if started_here:
-        kwargs = {"address": address} if address else {"num_cpus": local_cpus, "include_dashboard": False}
+        # Ray runs its workers at nice 15, and a run's training process inherits it from the task
+        # that starts it: beside any busy process at nice 0 (another sweep, a test suite) a smoke
+        # run then took 54 s instead of 10. A local instance gets nice 0; a cluster keeps its own.
+        local = {"num_cpus": local_cpus, "include_dashboard": False,
+                 "_system_config": {"worker_niceness": 0}}
+        kwargs = {"address": address} if address else local
         try:
             ray.init(log_to_driver=False, **kwargs)
         except (ConnectionError, RuntimeError, ValueError) as exc:
