@@ -137,6 +137,8 @@ def test_two_run_smoke_sweep_on_a_local_ray_instance(tmp_path):
     for method in ("dreaming", "dreamer"):
         rows = (root / "cartpole-balance" / method / "seed0" / "metrics.jsonl").read_text().splitlines()
         assert json.loads(rows[-1])["final"] == 1.0
+        # not at Ray's worker niceness of 15, which the training process would inherit
+        assert "CPU priority" not in (root / "cartpole-balance" / method / "seed0" / "train.log").read_text()
     again = dreaming("sweep", grid, "--root", root, "--backend", "ray", "--workers", 2)
     assert again.returncode == 0 and again.stdout.count("skipped") == 2  # Ray is not even started
 

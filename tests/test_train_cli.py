@@ -157,3 +157,12 @@ def test_a_long_cpu_run_prints_its_estimate_before_the_first_episode(tmp_path):
     assert re.search(r"^estimated wall clock: .+ = 1 004 updates × [\d.]+ m?s \(measured now\) \+ "
                      r"700 env steps of collection and evaluation \([\d.]+ m?s\)$", text, re.M), text
     assert re.match(r"step 100/400 +\d+ steps/s +eta \d", lines[-1]), text
+
+
+def test_a_run_at_lowered_cpu_priority_says_so():
+    from dreaming_cli.commands.train import niceness_note
+
+    assert niceness_note(0) is None
+    assert niceness_note(-5) is None
+    note = niceness_note(15)
+    assert "nice 15" in note and "\n" not in note

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -144,6 +145,15 @@ def cost_measurer(cfg: Config, device, action_dim: int):
     return measure
 
 
+def niceness_note(niceness: int) -> str | None:
+    """A line for a run started at a lowered CPU priority (`nice`, or a Ray worker's 15):
+    its updates then wait for every other busy process on the machine."""
+    if niceness <= 0:
+        return None
+    return (f"this run has CPU priority nice {niceness}: any other busy process on the machine "
+            "runs first (start it without `nice` to give it its share)")
+
+
 def save_config(cfg: Config, run: RunDir) -> None:
     from dreaming_cli import fileio
 
@@ -160,6 +170,9 @@ def _train(cfg: Config, run: RunDir, preset: str) -> None:
                   f"preset {preset} -> {run.root}", highlight=False)
     with built_trainer(cfg, run) as trainer:
         console.print(f"device {trainer.agent.device}, replay in {run.episodes}", highlight=False)
+        note = niceness_note(os.nice(0))
+        if note:
+            console.print(note, highlight=False, soft_wrap=True)
         already = trainer.already_finished()
         try:
             counters = trainer.run_training(console)
