@@ -15,7 +15,8 @@ from dreaming_cli.errors import UserError
 
 class _Group(click.Group):
     """Every error the user caused is one line on stderr and exit code 2: a `UserError` from a
-    command (its traceback too with --debug), and click's own usage errors (an unknown option or
+    command (its traceback too with --debug), an OSError no command turned into one (a file
+    or folder it could not read or write), and click's own usage errors (an unknown option or
     command, a bad value, a missing argument), which click would print as a usage block."""
 
     def main(self, *args, prog_name: str | None = None, **kwargs):
@@ -34,6 +35,11 @@ class _Group(click.Group):
             if ctx.obj and ctx.obj.get("debug"):
                 traceback.print_exc()
             _fail(str(exc))
+        except OSError as exc:  # a file or folder of the user's that a command could not use
+            if ctx.obj and ctx.obj.get("debug"):
+                traceback.print_exc()
+            where = f": {exc.filename}" if exc.filename else ""
+            _fail(f"{exc.strerror or exc}{where}")
 
 
 def _fail(message: str) -> NoReturn:

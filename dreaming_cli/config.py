@@ -345,7 +345,7 @@ def _unknown_key(dotted: str) -> ConfigError:
     keys = all_keys()
     close = difflib.get_close_matches(dotted, keys, n=3, cutoff=0.75)
     hint = f" Did you mean: {', '.join(close)}?" if close else ""
-    return ConfigError(f"Unknown config key '{dotted}'.{hint} Known keys: {', '.join(keys)}")
+    return ConfigError(f"Unknown config key '{dotted}'.{hint} Every key: `dreaming config show`")
 
 
 def _field_names(obj: Any) -> set[str]:
@@ -459,6 +459,14 @@ def validate(cfg: Config) -> None:
          f"model.image_size must be {task_suite.IMAGE_SIZE} (the conv stack of docs/method.md §2)"),
         (cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"),
          f"Unknown device '{cfg.device}'. Use cpu, cuda, cuda:N or auto"),
+    ]
+    sizes = {f.name: getattr(cfg.model, f.name) for f in dataclasses.fields(cfg.model) if f.type in (int, "int")}
+    checks += [(value > 0, f"model.{name} must be positive, got {value}") for name, value in sizes.items()]
+    checks += [
+        (min(cfg.model.min_std, cfg.model.actor_init_std, cfg.model.actor_min_std,
+             cfg.model.actor_mean_scale) > 0,
+         "model.min_std, actor_init_std, actor_min_std and actor_mean_scale must be positive"),
+        (cfg.train.threads >= 0, f"train.threads must be ≥ 0 (0: torch's default), got {cfg.train.threads}"),
     ]
     for ok, message in checks:
         if not ok:

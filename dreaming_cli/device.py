@@ -7,8 +7,17 @@ from dreaming_cli.errors import UserError
 from dreaming_cli.heap import retain_freed_memory
 
 
+def check_device_name(name: str) -> None:
+    """--device is `auto`, `cpu`, `cuda` or `cuda:N` (a one-line UserError otherwise)."""
+    index = name.partition(":")[2]
+    if name in ("auto", "cpu", "cuda") or (name.startswith("cuda:") and index.isdigit()):
+        return
+    raise UserError(f"Unknown device '{name}'. Use cpu, cuda, cuda:N or auto")
+
+
 def resolve_device(name: str) -> torch.device:
     """`auto` is CUDA when present, else the CPU; a CUDA device asked for must exist."""
+    check_device_name(name)
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name.startswith("cuda") and not torch.cuda.is_available():

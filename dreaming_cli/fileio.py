@@ -105,6 +105,24 @@ def check_writable(directory: str | os.PathLike[str], min_free_bytes: int = MIN_
         )
 
 
+def check_output_file(path: str | os.PathLike[str], option: str) -> Path:
+    """A file a command will write at its end (`--out`, `--json`): its folder exists and takes a
+    file, and the path is no folder. Checked before the work, so a wrong path costs nothing;
+    UserError with a one-line reason otherwise."""
+    path = Path(path)
+    if not path.parent.resolve().is_dir():
+        raise UserError(f"Folder of {option} does not exist: {path.parent}")
+    if path.is_dir():
+        raise UserError(f"{option} is a directory: {path}")
+    try:
+        fd, probe = _open_temp(path)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise UserError(f"Cannot write {option} {path}: {exc.strerror or exc}") from exc
+    return path
+
+
 def cleanup_temp_files(
     directory: str | os.PathLike[str], *, min_age_s: float = 300.0, targets: Iterable[str] | None = None,
 ) -> list[Path]:

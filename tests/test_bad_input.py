@@ -73,6 +73,18 @@ def files(tmp_path_factory) -> dict[str, Path]:
     agent.pop(next(iter(agent)))
     torch.save({**document, "agent": agent}, tmp / "mismatch.pt")
     (tmp / "a_file").write_text("not a folder\n")
+    for name, config in (("config_list", "[]"), ("config_prefill", None)):
+        folder = tmp / name
+        folder.mkdir()
+        (folder / "metrics.jsonl").write_bytes((run / "metrics.jsonl").read_bytes())
+        if config is None:  # a run config whose train.prefill is no number
+            config = (run / "config.json").read_text().replace('"prefill": 200', '"prefill": "abc"')
+            assert '"abc"' in config
+        (folder / "config.json").write_text(config)
+    (tmp / "garbage.toml").write_bytes(np.random.default_rng(1).bytes(256))
+    torn = tmp / "run_torn_config"
+    shutil.copytree(run, torn)
+    (torn / "config.json").write_text((run / "config.json").read_text()[:40])
     return {"tmp": tmp, "run": run, "ckpt": ckpt}
 
 
@@ -87,7 +99,7 @@ CASES = [
       r"See 'dreaming train --help'\.")),
     ("unknown preset", ["train", "cup-catch", "--preset", "tiny"], r"Invalid value for '--preset': 'tiny'"),
     ("unknown --set key", ["train", "cup-catch", "--set", "train.batchsize=8"],
-     r"Unknown config key 'train\.batchsize'\. Did you mean: train\.batch_size\? Known keys: task, seed"),
+     r"Unknown config key 'train\.batchsize'\. Did you mean: train\.batch_size\? Every key: `dreaming config show`$"),
     ("--set wrong type", ["train", "cup-catch", "--set", "train.batch_size=eight"],
      r"Config key 'train\.batch_size' expects int, got 'eight'$"),
     ("--set not a bool", ["train", "cup-catch", "--set", "train.amp=maybe"],
@@ -135,6 +147,21 @@ CASES = [
       r".*Missing key\(s\) in state_dict")),
     ("video folder missing", ["video", "{ckpt}", "--out", "/nonexistent/dir/x.mp4"],
      r"Folder of --out does not exist: /nonexistent/dir$"),
+    ("eval unknown device", ["eval", "{ckpt}", "--device", "foo"], r"Unknown device 'foo'\. Use cpu, cuda, cuda:N or auto$"),
+    ("eval --json is a folder", ["eval", "{ckpt}", "--json", "{tmp}"], r"--json is a directory: "),
+    ("report --out is a folder", ["report", "{run}", "--out", "{tmp}"], r"--out is a directory: "),
+    ("plot --out cannot be written", ["plot", "{run}", "--out", "/proc/curves.png"],
+     r"Cannot write --out /proc/curves\.png: "),
+    ("video --out cannot be written", ["video", "{ckpt}", "--out", "/proc/x.mp4"], r"Cannot write --out /proc/x\.mp4: "),
+    ("report of a config that is a list", ["report", "{tmp}/config_list"],
+     r"config_list/config\.json is not a dreaming run config \(TypeError: a JSON list, not an object\)$"),
+    ("report of a config with a bad prefill", ["report", "{tmp}/config_prefill"],
+     r"config_prefill/config\.json is not a dreaming run config \(ValueError: "),
+    ("sweep file of random bytes", ["sweep", "{tmp}/garbage.toml", "--dry-run"], r"garbage\.toml is not a text file"),
+    ("resume over a torn config", [*TRAIN, "--logdir", "{tmp}/run_torn_config"],
+     r"run_torn_config/config\.json cannot be read \(.*\), so the run there cannot be checked or resumed"),
+    ("model size zero", ["train", "cup-catch", "--set", "model.cnn_depth=0"], r"model\.cnn_depth must be positive, got 0$"),
+    ("negative threads", ["train", "cup-catch", "--set", "train.threads=-1"], r"train\.threads must be ≥ 0"),
 ]
 
 
@@ -198,3 +225,23 @@ def test_episode_file_holding_a_pickle_is_skipped_and_kept(files, tmp_path):
     assert sha256(hostile) == digest  # kept for the user to inspect, not overwritten
     names = sorted(p.name for p in (run / "episodes").iterdir())
     assert names == ["000000-50.npz", "000001-50.npz", "000002-50.npz"]
+
+
+def test_a_start_that_wrote_only_its_config_is_taken_over_by_the_next(tmp_path):
+    """A run directory holding config.json and nothing else (a start that failed before its first
+    episode) has nothing to resume: the next command, with another config, starts there."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text('{"task": "walker-walk", "seed": 3}')
+    result = dreaming(*TRAIN, "--logdir", str(run))
+    assert result.returncode == 0, result.stderr
+    assert '"cartpole-balance"' in (run / "config.json").read_text()
+
+
+def test_a_failed_video_leaves_no_empty_videos_folder(files, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(files["run"], run, ignore=shutil.ignore_patterns("videos"))
+    result = dreaming("video", str(run / "checkpoints" / "latest.pt"), "--openloop", "--context", "5",
+                      "--horizon", "100")  # longer than the smoke run's episodes
+    assert result.returncode == 2 and len(result.stderr.splitlines()) == 1, result.stderr
+    assert not (run / "videos").exists()

@@ -118,6 +118,7 @@ def test_a_failed_run_is_reported_and_the_others_still_run(tmp_path):
     poisoned.mkdir(parents=True)  # a different run already lives here: `dreaming train` refuses it
     other = build_config("smoke", task="walker-walk")
     (poisoned / "config.json").write_text(json.dumps(to_dict(other)))
+    (poisoned / "metrics.jsonl").write_text('{"step": 1000}\n')  # it has trained: nothing to take over
     assert "nothing" in dreaming("sweep", grid, "--root", root, "--dry-run").stdout
     result = dreaming("sweep", grid, "--root", root, "--workers", 2)
     assert result.returncode == 1, result.stdout + result.stderr

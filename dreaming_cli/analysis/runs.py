@@ -179,8 +179,11 @@ def read_run(path: Path) -> RunRecord:
     run = RunDir(Path(path))
     try:
         config = json.loads(run.config.read_text())
+        if not isinstance(config, dict):
+            raise TypeError(f"a JSON {type(config).__name__}, not an object")
         flat = flatten(config)
         task, method, seed = str(flat["task"]), str(flat["objective.method"]), int(flat["seed"])
+        prefill = int(flat.get("train.prefill", 0))
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise UserError(f"{run.config} is not a dreaming run config ({type(exc).__name__}: {exc})") from None
     if method not in objectives.names():
@@ -191,7 +194,6 @@ def read_run(path: Path) -> RunRecord:
             warnings.simplefilter("ignore")  # a torn or bad line is dropped either way
             rows = read_metrics(run.metrics)
     evals = tuple(p for p in map(_eval_point, rows) if p is not None)
-    prefill = int(flat.get("train.prefill", 0))
     prefill_returns = _finite(r.get("train/return") for r in rows if r["step"] <= prefill)
     return RunRecord(
         path=run.root, task=task, method=method, seed=seed, config=flat, evals=evals,

@@ -25,8 +25,12 @@ def eval_command(checkpoint, episodes, seed, json_path, device, action):
     """Score CHECKPOINT: undiscounted returns of its evaluation action (--action)."""
     if episodes <= 0:
         raise UserError(f"--episodes must be positive, got {episodes}")
-    if json_path is not None and not json_path.parent.resolve().is_dir():
-        raise UserError(f"Folder of --json does not exist: {json_path.parent}")
+    from dreaming_cli import fileio
+    from dreaming_cli.device import check_device_name
+
+    check_device_name(device)
+    if json_path is not None:
+        fileio.check_output_file(json_path, "--json")
     from dreaming_cli.envs import gl
 
     gl.select_gl_backend()
@@ -35,7 +39,6 @@ def eval_command(checkpoint, episodes, seed, json_path, device, action):
     from rich.console import Console
     from rich.table import Table
 
-    from dreaming_cli import fileio
     from dreaming_cli.device import resolve_device
     from dreaming_cli.envs.from_config import env_from_config
     from dreaming_cli.training.episode import evaluate

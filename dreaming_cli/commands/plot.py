@@ -23,13 +23,13 @@ def plot(runs, out, band, metrics):
     Lines: mean over seeds; shaded: the --band over seeds; dashed grey: the random policy of the
     prefill episodes.
     """
+    from dreaming_cli import fileio
     from dreaming_cli.analysis.plot import FORMATS, learning_curves, save_figure
     from dreaming_cli.analysis.runs import load_runs
 
     if out.suffix.lstrip(".").lower() not in FORMATS:
         raise UserError(f"--out {out}: unknown image format {out.suffix!r}; use .png, .pdf or .svg")
-    if not out.parent.resolve().is_dir():
-        raise UserError(f"Folder of --out does not exist: {out.parent}")
+    fileio.check_output_file(out, "--out")
 
     records, notes = load_runs(runs)
     for note in notes:

@@ -38,9 +38,10 @@ def report(runs, step, fmt, episodes, decimals, out, compare, paper):
         raise UserError(f"--decimals must be between 0 and 6, got {decimals}")
     if compare and fmt != "md":
         raise UserError("--compare writes Markdown: use it with --format md")
-    if out is not None and not out.parent.resolve().is_dir():
-        raise UserError(f"Folder of --out does not exist: {out.parent}")
     from dreaming_cli import fileio
+
+    if out is not None:
+        fileio.check_output_file(out, "--out")
     from dreaming_cli.analysis import table as tables
     from dreaming_cli.analysis.runs import load_runs
 

@@ -39,6 +39,17 @@ def _check_same_run(saved: dict, new: dict, run_root: Path) -> None:
             "pass another --logdir or the same options to resume it")
 
 
+def _saved_config(run: RunDir) -> dict:
+    try:
+        saved = json.loads(run.config.read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{run.config} cannot be read ({exc}), so the run there cannot be "
+                          "checked or resumed; pass another --logdir") from None
+    if not isinstance(saved, dict):
+        raise ConfigError(f"{run.config} is no run config (a JSON {type(saved).__name__}); pass another --logdir")
+    return saved
+
+
 @click.command()
 @click.argument("task")
 @click.option("--method", type=click.Choice(objectives.names()), default=None, help=f"Representation objective (default: {objectives.DEFAULT}).")
@@ -72,9 +83,9 @@ def train(task, method, steps, seed, preset, overrides, contrast_dynamics, augme
     resolve_device(cfg.device)
     fileio.check_writable(run.root)
     with fileio.exclusive_lock(run.lock, f"Run directory {run.root}"):
-        if run.config.exists():
-            _check_same_run(json.loads(run.config.read_text()), to_dict(cfg), run.root)
-            from_dict(to_dict(cfg))  # the merged config must round-trip before anything runs
+        if run.config.exists() and run.has_progress():
+            _check_same_run(_saved_config(run), to_dict(cfg), run.root)
+        from_dict(to_dict(cfg))  # the merged config must round-trip before anything runs
         _train(cfg, run, preset)
 
 

@@ -1,6 +1,7 @@
 """`dreaming video [CKPT]`: a rollout video of the policy, or with --openloop the paper's Fig. 4."""
 from __future__ import annotations
 
+import contextlib
 import functools
 from pathlib import Path
 
@@ -80,13 +81,21 @@ def video(checkpoint, episodes, size, out, seed, fps, device, openloop, context,
     if restored.cfg.train.threads:
         torch.set_num_threads(restored.cfg.train.threads)
     step = int(restored.checkpoint["counters"]["step"])
-    out = out or paths.default_output(path, "openloop" if openloop else "rollout", step)
-    if openloop:
-        _openloop(restored, out, console, episodes=episodes, size=size, seed=seed, fps=fps or 10.0,
-                  context=context, horizon=horizon, fresh=fresh, episodes_from=episodes_from, every=every,
-                  sample=sample, probe_steps=probe_steps)
-    else:
-        _rollout(restored, out, console, episodes=episodes, size=size, seed=seed, fps=fps)
+    made = None
+    if out is None:
+        out, made = paths.default_output(path, "openloop" if openloop else "rollout", step)
+    try:
+        if openloop:
+            _openloop(restored, out, console, episodes=episodes, size=size, seed=seed, fps=fps or 10.0,
+                      context=context, horizon=horizon, fresh=fresh, episodes_from=episodes_from,
+                      every=every, sample=sample, probe_steps=probe_steps)
+        else:
+            _rollout(restored, out, console, episodes=episodes, size=size, seed=seed, fps=fps)
+    except BaseException:
+        if made is not None:
+            with contextlib.suppress(OSError):
+                made.rmdir()  # only if nothing was written into it
+        raise
 
 
 def _env(restored, seed: int):

@@ -119,6 +119,8 @@ def load_sweep(path: Path, root: Path) -> Sweep:
         raise UserError(f"{path} could not be read: {exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{path} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise UserError(f"{path} is not a text file (TOML is UTF-8)") from None
     where = str(path)
     _check_keys(data, TOP_KEYS, where)
     preset = _get(data, "preset", str, where, "paper")

@@ -124,7 +124,8 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     if not path.exists():
         raise CheckpointError(f"Checkpoint not found: {path}")
     if path.is_dir():
-        raise CheckpointError(f"{path} is a directory; pass a checkpoint file such as {path / 'latest.pt'}")
+        inside = path / "checkpoints" if (path / "checkpoints").is_dir() else path  # a run directory
+        raise CheckpointError(f"{path} is a directory; pass a checkpoint file such as {inside / 'latest.pt'}")
     try:
         with open(path, "rb") as f:
             head = f.read(4)

@@ -39,6 +39,15 @@ class RunDir:
         """Held (flock) by the `dreaming train` writing this run; no other may write it meanwhile."""
         return self.root / "run.lock"
 
+    def has_progress(self) -> bool:
+        """An episode, a checkpoint or a metrics row is on disk: what a rerun must resume, not
+        replace. (A start that failed before its first episode leaves only config.json.)"""
+        def any_file(folder: Path, pattern: str) -> bool:
+            return folder.is_dir() and any(not p.name.startswith(".") for p in folder.glob(pattern))
+
+        metrics = self.metrics.is_file() and self.metrics.stat().st_size > 0
+        return metrics or any_file(self.episodes, "*.npz") or any_file(self.checkpoints, "*.pt")
+
     def remove_stale_temp_files(self) -> None:
         """Temp files of a killed run, whatever their age: under the run's lock none is live.
         (The root's other temp files may be a live `dreaming eval --json`'s: they age out.)"""

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from dreaming_cli import fileio
 from dreaming_cli.errors import CheckpointError, UserError
 from dreaming_cli.training.checkpoint import CheckpointDir
 from dreaming_cli.training.run_dir import RunDir
@@ -37,23 +38,21 @@ def run_dir_of(checkpoint: Path) -> RunDir | None:
     return RunDir(folder.parent) if folder.name == "checkpoints" else None
 
 
-def default_output(checkpoint: Path, kind: str, step: int) -> Path:
-    """`<run>/videos/<kind>_step<N>.mp4` (`videos/` beside a loose checkpoint), folder created."""
+def default_output(checkpoint: Path, kind: str, step: int) -> tuple[Path, Path | None]:
+    """`<run>/videos/<kind>_step<N>.mp4` (`videos/` beside a loose checkpoint), and the folder
+    if this call created it (None if it was there): a command that fails removes it if empty."""
     run = run_dir_of(checkpoint)
     folder = (run.root if run else checkpoint.resolve().parent) / "videos"
+    made = None if folder.is_dir() else folder
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"Cannot create {folder}: {exc.strerror or exc}; pass --out") from exc
-    return folder / f"{kind}_step{step}.mp4"
+    return folder / f"{kind}_step{step}.mp4", made
 
 
 def check_output(out: Path) -> Path:
-    """A user's --out: an .mp4 in a folder that exists."""
+    """A user's --out: an .mp4 in a folder that exists and takes a file."""
     if out.suffix.lower() != ".mp4":
         raise UserError(f"--out must name an .mp4 file, got {out}")
-    if not out.parent.resolve().is_dir():
-        raise UserError(f"Folder of --out does not exist: {out.parent}")
-    if out.is_dir():
-        raise UserError(f"--out is a directory: {out}")
-    return out
+    return fileio.check_output_file(out, "--out")
