@@ -81,6 +81,10 @@ def files(tmp_path_factory) -> dict[str, Path]:
             config = (run / "config.json").read_text().replace('"prefill": 200', '"prefill": "abc"')
             assert '"abc"' in config
         (folder / "config.json").write_text(config)
+    garbled = tmp / "metrics_garbage"
+    garbled.mkdir()
+    (garbled / "config.json").write_text((run / "config.json").read_text())
+    (garbled / "metrics.jsonl").write_bytes(np.random.default_rng(2).bytes(512).replace(b"\n", b" "))
     (tmp / "garbage.toml").write_bytes(np.random.default_rng(1).bytes(256))
     torn = tmp / "run_torn_config"
     shutil.copytree(run, torn)
@@ -157,6 +161,8 @@ CASES = [
      r"config_list/config\.json is not a dreaming run config \(TypeError: a JSON list, not an object\)$"),
     ("report of a config with a bad prefill", ["report", "{tmp}/config_prefill"],
      r"config_prefill/config\.json is not a dreaming run config \(ValueError: "),
+    ("report of a metrics file of random bytes", ["report", "{tmp}/metrics_garbage"],
+     r"None of the run directories could be read: skipped .*metrics_garbage/metrics\.jsonl holds no readable row"),
     ("sweep file of random bytes", ["sweep", "{tmp}/garbage.toml", "--dry-run"], r"garbage\.toml is not a text file"),
     ("resume over a torn config", [*TRAIN, "--logdir", "{tmp}/run_torn_config"],
      r"run_torn_config/config\.json cannot be read \(.*\), so the run there cannot be checked or resumed"),

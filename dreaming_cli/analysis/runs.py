@@ -193,6 +193,8 @@ def read_run(path: Path) -> RunRecord:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # a torn or bad line is dropped either way
             rows = read_metrics(run.metrics)
+        if not rows and run.metrics.stat().st_size > 0:
+            raise UserError(f"{run.metrics} holds no readable row (not JSON lines)")
     evals = tuple(p for p in map(_eval_point, rows) if p is not None)
     prefill_returns = _finite(r.get("train/return") for r in rows if r["step"] <= prefill)
     return RunRecord(
