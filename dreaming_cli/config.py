@@ -419,6 +419,14 @@ def build_config(
     return cfg
 
 
+DEVICE_HINT = "Unknown device '{}'. Use cpu, cuda, cuda:N or auto"
+
+
+def is_device_name(name: str) -> bool:
+    """`auto`, `cpu`, `cuda` or `cuda:N`: what --device and `device` take."""
+    return name in ("auto", "cpu", "cuda") or (name.startswith("cuda:") and name[5:].isdigit())
+
+
 def validate(cfg: Config) -> None:
     obj = cfg.objective
     checks = [
@@ -457,8 +465,7 @@ def validate(cfg: Config) -> None:
         (cfg.env.time_limit > 0, "env.time_limit must be positive"),
         (cfg.model.image_size == task_suite.IMAGE_SIZE,
          f"model.image_size must be {task_suite.IMAGE_SIZE} (the conv stack of docs/method.md §2)"),
-        (cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"),
-         f"Unknown device '{cfg.device}'. Use cpu, cuda, cuda:N or auto"),
+        (is_device_name(cfg.device), DEVICE_HINT.format(cfg.device)),
     ]
     sizes = {f.name: getattr(cfg.model, f.name) for f in dataclasses.fields(cfg.model) if f.type in (int, "int")}
     checks += [(value > 0, f"model.{name} must be positive, got {value}") for name, value in sizes.items()]

@@ -9,10 +9,10 @@ from dreaming_cli.heap import retain_freed_memory
 
 def check_device_name(name: str) -> None:
     """--device is `auto`, `cpu`, `cuda` or `cuda:N` (a one-line UserError otherwise)."""
-    index = name.partition(":")[2]
-    if name in ("auto", "cpu", "cuda") or (name.startswith("cuda:") and index.isdigit()):
-        return
-    raise UserError(f"Unknown device '{name}'. Use cpu, cuda, cuda:N or auto")
+    from dreaming_cli.config import DEVICE_HINT, is_device_name
+
+    if not is_device_name(name):
+        raise UserError(DEVICE_HINT.format(name))
 
 
 def resolve_device(name: str) -> torch.device:
