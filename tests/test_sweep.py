@@ -13,6 +13,7 @@ import pytest
 from dreaming_cli.config import build_config, to_dict
 from dreaming_cli.errors import UserError
 from dreaming_cli.sweep.grid import load_sweep
+from dreaming_cli.sweep import launch
 from dreaming_cli.sweep.launch import THREAD_VARS, RunState, thread_env, to_run
 
 REPO = Path(__file__).resolve().parents[1]
@@ -138,8 +139,10 @@ def test_two_run_smoke_sweep_on_a_local_ray_instance(tmp_path):
     for method in ("dreaming", "dreamer"):
         rows = (root / "cartpole-balance" / method / "seed0" / "metrics.jsonl").read_text().splitlines()
         assert json.loads(rows[-1])["final"] == 1.0
-        # not at Ray's worker niceness of 15, which the training process would inherit
-        assert "CPU priority" not in (root / "cartpole-balance" / method / "seed0" / "train.log").read_text()
+        # at the suite's own priority, not Ray's worker niceness of 15, which the run would inherit
+        log = (root / "cartpole-balance" / method / "seed0" / "train.log").read_text()
+        ours = os.nice(0)
+        assert (f"CPU priority nice {ours}:" in log) if ours > 0 else ("CPU priority" not in log)
     again = dreaming("sweep", grid, "--root", root, "--backend", "ray", "--workers", 2)
     assert again.returncode == 0 and again.stdout.count("skipped") == 2  # Ray is not even started
 
@@ -255,3 +258,21 @@ def test_a_run_stopped_before_its_first_checkpoint_is_resumed_with_its_episodes(
     assert kept.read_bytes() == content
     episodes = sorted(p.name for p in (run.logdir / "episodes").glob("*.npz"))
     assert episodes[0] == kept.name and len(episodes) > 1  # collection went on after it
+
+
+@pytest.mark.parametrize("isolate", [launch.BOOTSTRAP, None], ids=["bootstrap", "this-python"])
+def test_a_run_imports_the_installed_package_not_a_dreaming_cli_folder_in_the_current_folder(
+        tmp_path, monkeypatch, isolate):
+    """Started from a checkout's root with a non-editable install, `python -m dreaming_cli` imported
+    the checkout's dreaming_cli/, which lacks the tasks/ the install maps into it, and every
+    ur5-reach run failed. The bootstrap is what Python 3.10 gets instead of -P."""
+    if isolate is not None:
+        monkeypatch.setattr(launch, "_NO_CWD", isolate)
+    shadow = tmp_path / "dreaming_cli"
+    shadow.mkdir()
+    (shadow / "__init__.py").write_text("")
+    (shadow / "__main__.py").write_text("raise SystemExit('the folder in the current directory ran')")
+    result = subprocess.run(launch.cli_command("tasks", "list"), cwd=tmp_path, capture_output=True,
+                            text=True, timeout=300, check=False)
+    assert result.returncode == 0, result.stderr
+    assert "ur5-reach" in result.stdout and "connector-insert" in result.stdout

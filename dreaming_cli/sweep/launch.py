@@ -73,9 +73,24 @@ def to_run(runs: Sequence[RunSpec], states: dict[RunSpec, RunState]) -> list[Run
     return sorted(todo, key=lambda spec: states[spec].kind != "partial")
 
 
+# `python -m` puts the current folder first on sys.path. Started from the repository root with a
+# non-editable install, the run would then import the checkout's dreaming_cli/, which lacks the
+# tasks/ that the install maps into the package (ur5-reach, connector-insert). -P (Python 3.11+)
+# leaves the folder out; on 3.10 a one-line bootstrap drops it before running the module.
+BOOTSTRAP = ["-c", "import runpy, sys; del sys.path[0]; "
+                   "runpy.run_module('dreaming_cli', run_name='__main__', alter_sys=True)"]
+_NO_CWD = ["-P", "-m", "dreaming_cli"] if sys.version_info >= (3, 11) else BOOTSTRAP
+
+
+def cli_command(*args: str) -> list[str]:
+    """This interpreter's `python -m dreaming_cli ARGS`, importing the installed package, not a
+    dreaming_cli/ folder that happens to be in the current directory."""
+    return [sys.executable, *_NO_CWD, *args]
+
+
 def command(spec: RunSpec) -> list[str]:
-    """The subprocess: this interpreter's `python -m dreaming_cli train ...`."""
-    return [sys.executable, "-m", "dreaming_cli", *spec.train_args()]
+    """The subprocess: `dreaming train ...` for this run."""
+    return cli_command(*spec.train_args())
 
 
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
