@@ -194,7 +194,7 @@ class TrainConfig:
     expl_noise: float = 0.3
     """Std of the additive Gaussian exploration noise on actions."""
     eval_every: int = 10_000
-    """Env steps between evaluations (mean action, no noise)."""
+    """Env steps between evaluations (the actor's `eval_action`, no exploration noise)."""
     eval_episodes: int = 1
     """Episodes per periodic evaluation."""
     eval_action: str = "mean"

@@ -167,7 +167,7 @@ def run_ray(specs: Sequence[RunSpec], *, address: str | None, workers: int | Non
     try:
         import ray
     except ImportError:
-        raise UserError("--backend ray needs Ray: pip install 'dreaming[ray]' (or pip install 'ray>=2.9')") from None
+        raise UserError("--backend ray needs Ray: pip install '.[ray]' in the checkout (or pip install 'ray>=2.9')") from None
     started_here = not ray.is_initialized()
     if started_here:
         # Ray runs its workers at nice 15, and a run's training process inherits it from the task
