@@ -64,7 +64,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--pairs", type=int, default=1,
                         help="measure the peer and ours this many times, alternating; medians over them")
     parser.add_argument("--amp", action="store_true",
-                        help="also time every method with bf16 autocast (CUDA, or a CPU with AMX)")
+                        help="also time every method with bf16 autocast (CUDA, or a CPU with AMX or AVX512-BF16)")
     parser.add_argument("--compile", action="store_true", help="also time every method with train.compile")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="a config override of every update timed (repeatable)")

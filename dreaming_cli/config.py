@@ -208,7 +208,7 @@ class TrainConfig:
     keep_checkpoints: int = 3
     """Step checkpoints kept on disk besides latest.pt (0 keeps all)."""
     amp: bool = False
-    """bf16 autocast for the update (CUDA, or CPUs with bf16 matrix units such as AMX)."""
+    """bf16 autocast for the update (CUDA, or CPUs with AMX or AVX512-BF16; far slower without)."""
     threads: int = 0
     """torch intra-op threads (0: torch's default)."""
     envs: int = 1

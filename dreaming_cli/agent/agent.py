@@ -90,7 +90,8 @@ class Agent(nn.Module):
     def _autocast(self):
         """bf16 autocast of the update's matmuls and convolutions when `amp` is on; losses,
         distributions and the optimiser stay float32. On CPU it pays only where the cores have
-        bf16 matrix units (AMX, e.g. Sapphire Rapids): docs/performance.md."""
+        bf16 instructions: AMX (2×, Sapphire Rapids) or AVX512-BF16 (1.4× on a Zen 4-class EPYC);
+        without them oneDNN emulates bf16, far slower (docs/performance.md)."""
         if self.amp:
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
