@@ -1,12 +1,14 @@
 """What the actor learns on a frozen world model, under an entropy weight and an initial std.
 
     python -m benchmarks.actor_only CKPT --entropy 1e-2 --init-std 1 [--updates 300] [--seed 0]
+        [--set model.actor_mean_scale=2 --set behavior.return_norm=false ...]
 
 From a checkpoint (best one taken before the actor trained: its model and value have learned,
 the actor is as initialised), a fresh actor with the given `model.actor_init_std` and
 `behavior.actor_entropy` (return scaling on) trains for `--updates` updates with the world model
 frozen and the value learning, on batches of the run's own replay (the episodes the checkpoint
-had seen). Every 50 updates: the actor's std (pre-tanh), mean |action|, the fraction of
+had seen), drawn as the run drew them (`train.cover_edges`). `--set KEY=VALUE` overrides any
+other setting of the checkpoint's config for the fresh actor (after the two above). Every 50 updates: the actor's std (pre-tanh), mean |action|, the fraction of
 saturated actions (|a| > 0.99), the entropy estimate and the imagined return. If the actions
 it settles on do not depend on the regulariser, the model, not the actor, decides the policy.
 A diagnostic of docs/results.md.
@@ -24,7 +26,7 @@ import torch
 from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.behavior import frozen
 from dreaming_cli.agent.build import build_agent
-from dreaming_cli.config import from_dict
+from dreaming_cli.config import from_dict, parse_overrides, set_value, validate
 from dreaming_cli.replay import Replay
 from dreaming_cli.training.checkpoint import load_checkpoint
 
@@ -46,6 +48,7 @@ def main() -> None:
     parser.add_argument("--init-std", type=float, required=True)
     parser.add_argument("--updates", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args()
     torch.set_num_threads(1)
     ckpt = load_checkpoint(args.checkpoint)
@@ -53,6 +56,10 @@ def main() -> None:
     config["behavior"].update(actor_entropy=args.entropy, return_norm=True)
     config["model"]["actor_init_std"] = args.init_std
     cfg = from_dict(config)
+    for key, value in parse_overrides(args.overrides).items():
+        set_value(cfg, key, value)
+    validate(cfg)
+    label = " ".join([f"entropy {args.entropy:g} init std {args.init_std:g}", *args.overrides])
     torch.manual_seed(args.seed)
     agent = build_agent(cfg, action_dim=int(ckpt["action_dim"]), device="cpu")
     kept = {k: v for k, v in ckpt["agent"].items()
@@ -62,7 +69,7 @@ def main() -> None:
     rng, t = np.random.default_rng(args.seed), cfg.train
     rssm, reward = agent.world_model.rssm, agent.world_model.reward
     for update in range(args.updates + 1):
-        batch = Batch.from_numpy(replay.sample(t.batch_size, t.seq_len, rng), "cpu")
+        batch = Batch.from_numpy(replay.sample(t.batch_size, t.seq_len, rng, cover_edges=t.cover_edges), "cpu")
         with torch.no_grad():
             post = agent.objective.loss(agent.world_model, batch).post
         start = post.map(lambda x: x.reshape(-1, x.shape[-1]))
@@ -73,7 +80,7 @@ def main() -> None:
         if update % 50 == 0:
             m = {k: float(v) for k, v in imagined.metrics.items()}
             std = float(agent._action_std(imagined.feat.detach()))
-            print(f"entropy {args.entropy:g} init std {args.init_std:g} update {update:4d}: std {std:.3f} "
+            print(f"{label} update {update:4d}: std {std:.3f} "
                   f"|a| {m['imagine/action_abs']:.2f} saturated {m['imagine/action_saturated']:.2f} "
                   f"entropy est. {m.get('imagine/entropy', float('nan')):.2f} "
                   f"imagined return {float(imagined.returns.mean()):.1f}", flush=True)
