@@ -62,7 +62,7 @@ class DotEnv(dm_env.Environment):
 # Episodes of 20 agent steps = 40 counted env steps; phases of 2 updates from the second episode on.
 SCHEDULE = Schedule(
     steps=160, prefill=40, train_every=40, train_steps=2, pretrain=0, actor_warmup=0,
-    probe_every=3, batch_size=3, seq_len=6, cover_edges=False, action_repeat=2, eval_every=80, eval_episodes=1,
+    random_until_actor=False, probe_every=3, batch_size=3, seq_len=6, cover_edges=False, action_repeat=2, eval_every=80, eval_episodes=1,
     final_eval_episodes=2, checkpoint_every=40, time_limit=40)
 
 
@@ -135,6 +135,37 @@ def test_the_updates_sample_as_the_schedule_says(cfg, tmp_path, monkeypatch):
     assert len(asked) == counters.updates == 8 and all(asked)
     assert Schedule.from_config(build_config("cpu")).cover_edges
     assert not Schedule.from_config(build_config("paper")).cover_edges
+
+
+@pytest.mark.parametrize("random_until_actor", [False, True])
+def test_episodes_before_the_actor_trains_are_random_if_asked(cfg, tmp_path, monkeypatch,
+                                                             random_until_actor):
+    """`train.random_until_actor`: an episode that starts before the warm-up's end takes uniform
+    random actions throughout (the agent is never asked), later ones the exploring agent's."""
+    schedule = Schedule(**{**vars(SCHEDULE), "actor_warmup": 4, "random_until_actor": random_until_actor})
+    asked: list[int] = []  # the updates done when the exploring agent was asked for an action
+    init = Trainer.__post_init__
+
+    def spying(self):
+        init(self)
+        act = self.agent.act
+
+        def recording(images, state, *, explore):
+            if explore:
+                asked.append(self.counters.updates)
+            return act(images, state, explore=explore)
+
+        self.agent.act = recording
+
+    monkeypatch.setattr(Trainer, "__post_init__", spying)
+    counters, _ = run_loop(tmp_path, cfg, schedule)
+    assert counters.finished and counters.updates == 8
+    # episodes at env steps 0 (prefill), 40 (0 updates done), 80 (4: the actor trains), 120
+    assert len(asked) == (40 if random_until_actor else 60)
+    assert (min(asked) >= 4) == random_until_actor
+    rows = read_metrics(tmp_path / "metrics.jsonl")
+    assert all(np.isfinite(r["train/return"]) for r in rows[:4])
+    assert not build_config("paper").train.random_until_actor
 
 
 def test_the_schedule_counts_updates_of_the_run():

@@ -16,6 +16,7 @@ class Schedule:
     train_steps: int
     pretrain: int
     actor_warmup: int
+    random_until_actor: bool
     probe_every: int
     batch_size: int
     seq_len: int
@@ -33,7 +34,8 @@ class Schedule:
         t = cfg.train
         return cls(
             steps=t.steps, prefill=t.prefill, train_every=t.train_every, train_steps=t.train_steps,
-            pretrain=t.pretrain, actor_warmup=t.actor_warmup, probe_every=cfg.objective.probe_every,
+            pretrain=t.pretrain, actor_warmup=t.actor_warmup,
+            random_until_actor=t.random_until_actor, probe_every=cfg.objective.probe_every,
             batch_size=t.batch_size, seq_len=t.seq_len, cover_edges=t.cover_edges,
             action_repeat=cfg.env.action_repeat,
             eval_every=t.eval_every, eval_episodes=t.eval_episodes,
