@@ -1,7 +1,7 @@
 """What the actor learns on a frozen world model, under an entropy weight and an initial std.
 
-    python -m benchmarks.actor_only CKPT --entropy 1e-2 --init-std 1 [--updates 300] [--seed 0]
-        [--set model.actor_mean_scale=2 --set behavior.return_norm=false ...]
+    python -m benchmarks.actor_only CKPT --entropy 1e-2 [--init-std 1] [--updates 300] [--seed 0]
+        [--set model.actor_mean_scale=2 --set behavior.return_norm=false ...] [--keep-actor]
 
 From a checkpoint (best one taken before the actor trained: its model and value have learned,
 the actor is as initialised), a fresh actor with the given `model.actor_init_std` and
@@ -9,7 +9,10 @@ the actor is as initialised), a fresh actor with the given `model.actor_init_std
 frozen and the value learning, on batches of the run's own replay (the episodes the checkpoint
 had seen), drawn as the run drew them (`train.cover_edges`). `--set KEY=VALUE` overrides any
 other setting of the checkpoint's config for the fresh actor (after the two above). Every 50 updates: the actor's std (pre-tanh), mean |action|, the fraction of
-saturated actions (|a| > 0.99), the entropy estimate and the imagined return. If the actions
+saturated actions (|a| > 0.99), the entropy estimate and the imagined return. `--keep-actor`
+keeps the checkpoint's own actor instead (a run's untrained actor, from a checkpoint before its
+warm-up ended: the same weights the run's first actor updates started from), so the only
+difference from the run is the frozen model. If the actions
 it settles on do not depend on the regulariser, the model, not the actor, decides the policy.
 A diagnostic of docs/results.md.
 """
@@ -45,26 +48,34 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("checkpoint", type=Path)
     parser.add_argument("--entropy", type=float, required=True)
-    parser.add_argument("--init-std", type=float, required=True)
+    parser.add_argument("--init-std", type=float, default=None,
+                        help="the fresh actor's initial std (default: the checkpoint's)")
     parser.add_argument("--updates", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--keep-actor", action="store_true",
+                        help="the checkpoint's actor, not a fresh one")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args()
+    if args.keep_actor and args.init_std is not None:
+        parser.error("--keep-actor keeps the checkpoint's actor and its initial std: no --init-std")
     torch.set_num_threads(1)
     ckpt = load_checkpoint(args.checkpoint)
     config = ckpt["config"]
     config["behavior"].update(actor_entropy=args.entropy, return_norm=True)
-    config["model"]["actor_init_std"] = args.init_std
+    if args.init_std is not None:
+        config["model"]["actor_init_std"] = args.init_std
     cfg = from_dict(config)
     for key, value in parse_overrides(args.overrides).items():
         set_value(cfg, key, value)
     validate(cfg)
-    label = " ".join([f"entropy {args.entropy:g} init std {args.init_std:g}", *args.overrides])
+    label = " ".join([f"entropy {args.entropy:g}",
+                      "the run's actor" if args.keep_actor else f"init std {cfg.model.actor_init_std:g}",
+                      *args.overrides])
     torch.manual_seed(args.seed)
     agent = build_agent(cfg, action_dim=int(ckpt["action_dim"]), device="cpu")
-    kept = {k: v for k, v in ckpt["agent"].items()
-            if not k.startswith("behavior.actor.") and "return_scale" not in k}
-    agent.load_state_dict(kept, strict=False)  # the run's model and value, a fresh actor
+    kept = {k: v for k, v in ckpt["agent"].items() if "return_scale" not in k
+            and (args.keep_actor or not k.startswith("behavior.actor."))}
+    agent.load_state_dict(kept, strict=False)  # the run's model and value, a fresh actor or its own
     replay = replay_as_seen(args.checkpoint, int(ckpt["counters"]["episodes"]), int(ckpt["action_dim"]))
     rng, t = np.random.default_rng(args.seed), cfg.train
     rssm, reward = agent.world_model.rssm, agent.world_model.reward
