@@ -184,12 +184,12 @@ class TrainConfig:
     random_until_actor: bool = False
     """Collect the episodes that start before the actor trains (the `actor_warmup`) with uniform
     random actions, as the prefill does, instead of with the untrained actor. Dreamer v1's
-    initial actor (pre-tanh std 5) is bang-bang: 59% of its actions beyond ±0.99; collecting
-    with it through a warm-up that Dreamer v1 does not have fills the replay with violent pushes,
-    on which the world model learns little about small actions (docs/results.md). False: the
-    untrained actor collects (this project's behaviour until 2026-12-22). A deviation from
-    Dreamer v1, which collects with its actor from the end of the prefill, its actor training
-    from the first update."""
+    initial actor (pre-tanh std 5) is bang-bang, 59% of its actions beyond ±0.99, and through a
+    warm-up that Dreamer v1 does not have it fills the replay with violent pushes. On
+    cartpole-balance this changed neither `dreamer`'s saturated start nor `dreamer-nce`'s score
+    (docs/results.md). False: the untrained actor collects (this project's behaviour until
+    2026-12-22). A deviation from Dreamer v1, which collects with its actor from the end of the
+    prefill, its actor training from the first update."""
     batch_size: int = 50
     """Sequences per batch (B)."""
     seq_len: int = 50
