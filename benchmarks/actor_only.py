@@ -44,6 +44,16 @@ def replay_as_seen(checkpoint: Path, episodes: int, action_dim: int) -> Replay:
     return replay
 
 
+def agent_from_checkpoint(ckpt: dict, cfg, *, keep_actor: bool):
+    """An agent of `cfg` with the checkpoint's world model and value, and its actor with
+    `keep_actor`, else a fresh one (drawn from torch's generator as it stands)."""
+    agent = build_agent(cfg, action_dim=int(ckpt["action_dim"]), device="cpu")
+    kept = {k: v for k, v in ckpt["agent"].items() if "return_scale" not in k
+            and (keep_actor or not k.startswith("behavior.actor."))}
+    agent.load_state_dict(kept, strict=False)
+    return agent
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("checkpoint", type=Path)
@@ -72,10 +82,7 @@ def main() -> None:
                       "the run's actor" if args.keep_actor else f"init std {cfg.model.actor_init_std:g}",
                       *args.overrides])
     torch.manual_seed(args.seed)
-    agent = build_agent(cfg, action_dim=int(ckpt["action_dim"]), device="cpu")
-    kept = {k: v for k, v in ckpt["agent"].items() if "return_scale" not in k
-            and (args.keep_actor or not k.startswith("behavior.actor."))}
-    agent.load_state_dict(kept, strict=False)  # the run's model and value, a fresh actor or its own
+    agent = agent_from_checkpoint(ckpt, cfg, keep_actor=args.keep_actor)
     replay = replay_as_seen(args.checkpoint, int(ckpt["counters"]["episodes"]), int(ckpt["action_dim"]))
     rng, t = np.random.default_rng(args.seed), cfg.train
     rssm, reward = agent.world_model.rssm, agent.world_model.reward

@@ -3,10 +3,14 @@ conclusions rest on, against the real physics and hand computations."""
 
 import numpy as np
 import pytest
+import torch
 from dm_control import suite
 
+from benchmarks.actor_only import agent_from_checkpoint
 from benchmarks.model_ranking import copy_scene, spearman, true_return
 from benchmarks.reacher_targets import ridge_r2, target_offset
+from dreaming_cli.agent.build import build_agent
+from dreaming_cli.config import build_config
 
 
 @pytest.mark.parametrize("domain,task", [("reacher", "easy"), ("cartpole", "balance"), ("ball_in_cup", "catch")])
@@ -56,3 +60,21 @@ def test_ridge_r2_is_one_for_a_linear_target_and_near_zero_for_noise():
     assert ridge_r2(x[:200], y[:200], x[200:], y[200:], alpha=1e-3) == pytest.approx(1.0, abs=1e-4)
     noise = rng.normal(size=(400, 2))
     assert abs(ridge_r2(x[:200], noise[:200], x[200:], noise[200:])) < 0.1
+
+
+@pytest.mark.parametrize("keep_actor", [False, True])
+def test_actor_only_keeps_the_world_model_and_the_actor_only_if_asked(keep_actor):
+    """`benchmarks.actor_only --keep-actor` trains the checkpoint's own actor; without it a
+    fresh one, on the checkpoint's world model and value either way."""
+    cfg = build_config("smoke")
+    torch.manual_seed(1)
+    trained = build_agent(cfg, action_dim=1, device="cpu")
+    ckpt = {"action_dim": 1, "agent": trained.state_dict()}
+    torch.manual_seed(2)
+    agent = agent_from_checkpoint(ckpt, cfg, keep_actor=keep_actor)
+    mine, theirs = agent.state_dict(), ckpt["agent"]
+    assert all(torch.equal(mine[k], theirs[k]) for k in theirs
+               if k.startswith(("world_model.", "behavior.value.")))
+    same_actor = [torch.equal(mine[k], theirs[k]) for k in theirs
+                  if k.startswith("behavior.actor.") and k.endswith("weight")]
+    assert same_actor and all(same_actor) == keep_actor and any(same_actor) == keep_actor
