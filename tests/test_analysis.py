@@ -263,6 +263,22 @@ def test_a_tie_between_two_non_default_values_labels_both_sides(tmp_path):
         "Dreaming (actor_entropy=0.0003)", "Dreaming (actor_entropy=0.01)"]
 
 
+def test_a_key_missing_from_an_old_config_reads_as_the_behaviour_it_had(tmp_path):
+    """`optim.update_order` absent (a run from before the key) is `sequential`, the order it ran
+    with: beside a run that names `sequential`, no label; beside `joint`, that one is labelled."""
+    old = fake_run(tmp_path, "old", **{"optim.update_order": "sequential"})
+    config = json.loads((old / "config.json").read_text())
+    del config["optim"]["update_order"]
+    (old / "config.json").write_text(json.dumps(config))
+    fake_run(tmp_path, "new", **{"optim.update_order": "sequential"})
+    fake_run(tmp_path, "new", seed=1, **{"optim.update_order": "sequential"})
+    records, _ = runs_module.load_runs([tmp_path])
+    assert {r.label for r in records} == {"Dreaming"}
+    fake_run(tmp_path, "joint", **{"optim.update_order": "joint"})
+    records, _ = runs_module.load_runs([tmp_path])
+    assert sorted(r.label for r in records) == ["Dreaming"] * 3 + ["Dreaming (update_order=joint)"]
+
+
 # ---------------------------------------------------------------------------------- paper rows
 def test_paper_rows_sit_under_each_column_of_the_same_method_and_ablation(tmp_path):
     fake_run(tmp_path, "dreaming")

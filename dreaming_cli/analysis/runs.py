@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from dreaming_cli.agent.objectives import registry as objectives
-from dreaming_cli.config import Config, flatten, to_dict
+from dreaming_cli.config import ABSENT_MEANS, Config, flatten, to_dict
 from dreaming_cli.errors import UserError
 from dreaming_cli.training.metrics import METRICS_FILE, read_metrics
 from dreaming_cli.training.run_dir import CONFIG_FILE, RunDir
@@ -257,6 +257,7 @@ def load_runs(paths: Iterable[Path]) -> tuple[list[RunRecord], list[str]]:
 def label_runs(records: list[RunRecord]) -> list[RunRecord]:
     """Give every run its column (see the module docstring)."""
     defaults = flatten(to_dict(Config()))
+    absent = {**defaults, **ABSENT_MEANS}  # what a key missing from a saved config reads as
 
     def relevant(record: RunRecord, key: str) -> bool:
         """The method is the column; a value of a key that another method reads labels nothing."""
@@ -264,7 +265,7 @@ def label_runs(records: list[RunRecord]) -> list[RunRecord]:
                 and record.method in objectives.relevant_to(key))
 
     def value(record: RunRecord, key: str) -> str:
-        return json.dumps(record.config.get(key, defaults.get(key)), sort_keys=True)
+        return json.dumps(record.config.get(key, absent.get(key)), sort_keys=True)
 
     keys = sorted({k for r in records for k in r.config} | set(defaults))
     reference = {}
@@ -281,7 +282,7 @@ def label_runs(records: list[RunRecord]) -> list[RunRecord]:
     labelled = []
     for record in records:
         variant = tuple(
-            (key, record.config.get(key, defaults.get(key))) for key in order
+            (key, record.config.get(key, absent.get(key))) for key in order
             if key in reference and relevant(record, key) and value(record, key) != reference[key]
         )
         column = Column(objectives.names().index(record.method), variant)
