@@ -4,16 +4,17 @@
         [--set model.actor_mean_scale=2 --set behavior.return_norm=false ...] [--keep-actor]
 
 From a checkpoint (best one taken before the actor trained: its model and value have learned,
-the actor is as initialised), a fresh actor with the given `model.actor_init_std` and
-`behavior.actor_entropy` (return scaling on) trains for `--updates` updates with the world model
-frozen and the value learning, on batches of the run's own replay (the episodes the checkpoint
-had seen), drawn as the run drew them (`train.cover_edges`). `--set KEY=VALUE` overrides any
-other setting of the checkpoint's config for the fresh actor (after the two above). Every 50 updates: the actor's std (pre-tanh), mean |action|, the fraction of
-saturated actions (|a| > 0.99), the entropy estimate and the imagined return. `--keep-actor`
-keeps the checkpoint's own actor instead (a run's untrained actor, from a checkpoint before its
-warm-up ended: the same weights the run's first actor updates started from), so the only
-difference from the run is the frozen model. If the actions
-it settles on do not depend on the regulariser, the model, not the actor, decides the policy.
+the actor is as initialised), a fresh actor with `behavior.actor_entropy` = `--entropy`, return
+scaling on and, with `--init-std`, that `model.actor_init_std` (else the checkpoint's), trains for
+`--updates` updates with the world model frozen and the value learning, on batches of the run's
+own replay (the episodes the checkpoint had seen), drawn as the run drew them
+(`train.cover_edges`). `--set KEY=VALUE` overrides any other setting of the checkpoint's config
+(after the two above). `--keep-actor` trains the checkpoint's own actor instead (a run's
+untrained actor, from a checkpoint before its warm-up ended: the weights the run's first actor
+updates started from), so that the frozen model is the one difference from the run. Every 50
+updates: the actor's std (pre-tanh), mean |action|, the fraction of saturated actions
+(|a| > 0.99), the entropy estimate and the imagined return. If the actions it settles on do not
+depend on the regulariser, the model, not the actor, decides the policy.
 A diagnostic of docs/results.md.
 """
 from __future__ import annotations

@@ -62,8 +62,9 @@ class DotEnv(dm_env.Environment):
 # Episodes of 20 agent steps = 40 counted env steps; phases of 2 updates from the second episode on.
 SCHEDULE = Schedule(
     steps=160, prefill=40, train_every=40, train_steps=2, pretrain=0, actor_warmup=0,
-    random_until_actor=False, probe_every=3, batch_size=3, seq_len=6, cover_edges=False, action_repeat=2, eval_every=80, eval_episodes=1,
-    final_eval_episodes=2, checkpoint_every=40, time_limit=40)
+    random_until_actor=False, probe_every=3, batch_size=3, seq_len=6, cover_edges=False,
+    action_repeat=2, eval_every=80, eval_episodes=1, final_eval_episodes=2, checkpoint_every=40,
+    time_limit=40)
 
 
 def run_loop(root: Path, cfg, schedule: Schedule, *, action_dim: int = 1, spy: list | None = None,

@@ -51,6 +51,12 @@ class Schedule:
         """Update `update` (the run's count, from 0) steps the actor: after the warm-up."""
         return update >= self.actor_warmup
 
+    def random_warmup_episode(self, updates: int) -> bool:
+        """An episode (or round of them) that starts after `updates` updates takes uniform random
+        actions throughout, past the prefill too: `random_until_actor` and the actor not yet
+        training."""
+        return self.random_until_actor and not self.trains_actor(updates)
+
     def trains_probe(self, update: int) -> bool:
         """Update `update` steps the probe decoder: every `probe_every`-th of the run's updates,
         so a resumed run keeps the phase."""

@@ -196,7 +196,7 @@ class Trainer:
         s, c = self.schedule, self.counters
         explore = agent_policy(self.agent, explore=True)
         low = -np.ones(self.action_dim, np.float32)
-        warmup_random = s.random_until_actor and not s.trains_actor(c.updates)
+        warmup_random = s.random_warmup_episode(c.updates)
 
         def policy(time_step, first):
             if c.step < s.prefill or warmup_random:
@@ -230,7 +230,7 @@ class Trainer:
         explore = batch_agent_policy(self.agent, explore=True)
         first_step, started = c.step, time.perf_counter()
         ended_steps = c.step  # env steps of the episodes ended so far: no episode is under way
-        warmup_random = s.random_until_actor and not s.trains_actor(c.updates)
+        warmup_random = s.random_warmup_episode(c.updates)
 
         def policy(images: np.ndarray, first: bool) -> np.ndarray:
             if c.step < s.prefill or warmup_random:
