@@ -263,6 +263,16 @@ def test_a_tie_between_two_non_default_values_labels_both_sides(tmp_path):
         "Dreaming (actor_entropy=0.0003)", "Dreaming (actor_entropy=0.01)"]
 
 
+def test_a_tie_with_the_default_on_one_side_labels_both_sides(tmp_path):
+    """Two runs apart only in a key one of them leaves at the default: each is named by its value
+    (a legend saying `actor_entropy=0.01` beside a bare name would hide what the other ran)."""
+    fake_run(tmp_path, "a", **{"behavior.actor_entropy": 0.0})
+    fake_run(tmp_path, "b", **{"behavior.actor_entropy": 1e-2})
+    records, _ = runs_module.load_runs([tmp_path])
+    assert sorted(r.label for r in records) == [
+        "Dreaming (actor_entropy=0.0)", "Dreaming (actor_entropy=0.01)"]
+
+
 def test_a_key_missing_from_an_old_config_reads_as_the_behaviour_it_had(tmp_path):
     """`optim.update_order` absent (a run from before the key) is `sequential`, the order it ran
     with: beside a run that names `sequential`, no label; beside `joint`, that one is labelled."""

@@ -38,6 +38,9 @@ IGNORED_KEYS = frozenset({
 """Not part of the experiment: where, how long (each row reports its own step), how it is
 evaluated and logged. The probe decoder sends no gradient into the model."""
 
+_NO_REFERENCE = object()
+"""The reference value of a key the runs split evenly on: equal to no run's value."""
+
 _SKIP_DIRS = {"episodes", "checkpoints", "tensorboard", "videos", "__pycache__"}
 
 
@@ -274,10 +277,10 @@ def label_runs(records: list[RunRecord]) -> list[RunRecord]:
             reference[key] = json.dumps(defaults[key])
             continue
         counts = Counter(value(r, key) for r in records if relevant(r, key))
-        if counts:  # the most common value; a tie, to the default (so every side of it is labelled)
+        if counts:  # the most common value; on a tie none, so that every side of it is labelled
             top = max(counts.values())
             leaders = [v for v, n in counts.items() if n == top]
-            reference[key] = leaders[0] if len(leaders) == 1 else json.dumps(defaults.get(key))
+            reference[key] = leaders[0] if len(leaders) == 1 else _NO_REFERENCE
     order = [*ABLATION_KEYS, *(k for k in keys if k not in ABLATION_KEYS)]
     labelled = []
     for record in records:
