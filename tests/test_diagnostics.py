@@ -9,8 +9,11 @@ from dm_control import suite
 from benchmarks.actor_only import agent_from_checkpoint
 from benchmarks.model_ranking import copy_scene, spearman, true_return
 from benchmarks.reacher_targets import ridge_r2, target_offset
+from benchmarks.state_probe import component_names, features, play, probe, state_vector
 from dreaming_cli.agent.build import build_agent
+from dreaming_cli.agent.rssm import State
 from dreaming_cli.config import build_config
+from dreaming_cli.envs import gl
 
 
 @pytest.mark.parametrize("domain,task", [("reacher", "easy"), ("cartpole", "balance"), ("ball_in_cup", "catch")])
@@ -78,3 +81,58 @@ def test_actor_only_keeps_the_world_model_and_the_actor_only_if_asked(keep_actor
     same_actor = [torch.equal(mine[k], theirs[k]) for k in theirs
                   if k.startswith("behavior.actor.") and k.endswith("weight")]
     assert same_actor and all(same_actor) == keep_actor and any(same_actor) == keep_actor
+
+
+def test_state_probe_reads_the_tasks_own_observation_step_for_step():
+    """The probe's targets are the dm_control task's low-dimensional observation at each frame
+    of the played episode: cartpole's five, the last one the pole's angular velocity."""
+    gl.select_gl_backend()
+    from dreaming_cli.envs.from_config import env_from_config
+
+    cfg = build_config("smoke", task="cartpole-balance")
+    env = env_from_config(cfg, seed=3)
+    assert component_names(env) == ["position[0]", "position[1]", "position[2]", "velocity[0]", "velocity[1]"]
+    (episode,) = play(env, 1, [0.5], seed=0)
+    assert len(episode["state"]) == len(episode["image"]) == len(episode["action"])
+    np.testing.assert_array_equal(episode["state"][-1], state_vector(env))  # the last frame's physics
+    cos, sin = episode["state"][:, 1], episode["state"][:, 2]
+    np.testing.assert_allclose(cos ** 2 + sin ** 2, 1.0, atol=1e-9)
+    assert np.all(np.abs(episode["action"][1:]) <= 0.5) and not episode["action"][0].any()
+
+
+def test_state_probe_pairs_the_imagined_latent_with_the_state_k_steps_on():
+    """Horizon k: the prior rolled k steps from the posterior at t with the actions that led into
+    t+1..t+k, beside the true state at t+k; k = 0 is the posterior itself."""
+    cfg = build_config("smoke")
+    torch.manual_seed(0)
+    agent = build_agent(cfg, action_dim=2, device="cpu").eval()
+    rng = np.random.default_rng(0)
+    length, context = 12, 3
+    episodes = [{"image": rng.integers(0, 255, (length, 64, 64, 3), dtype=np.uint8),
+                 "action": rng.uniform(-1, 1, (length, 2)).astype(np.float32),
+                 "state": np.arange(length, dtype=np.float64)[:, None] + 100 * i} for i in range(2)]
+    pairs = features(agent, episodes, [0, 1, 4], context)
+    for k in (0, 1, 4):
+        for i, (feat, state) in enumerate(pairs[k]):
+            np.testing.assert_array_equal(state[:, 0], np.arange(context + k, length) + 100 * i)
+            assert feat.shape == (len(state), agent.world_model.rssm.feat_dim)
+    # one prior step from the posterior at t = context + j, with the action that led into t + 1:
+    # its deterministic part follows from the k = 0 features alone
+    stoch_size = agent.world_model.rssm.stoch_size
+    post_feat, next_feat = torch.as_tensor(pairs[0][1][0]), torch.as_tensor(pairs[1][1][0])
+    j = 2
+    prev = State(*(torch.zeros(1, stoch_size),) * 2, post_feat[j:j + 1, :stoch_size], post_feat[j:j + 1, stoch_size:])
+    with torch.no_grad():
+        step = agent.world_model.rssm.img_step(prev, torch.as_tensor(episodes[1]["action"][context + j + 1][None]))
+    np.testing.assert_allclose(next_feat[j, stoch_size:].numpy(), step.deter[0].numpy(), rtol=1e-5, atol=1e-6)
+
+
+def test_state_probe_scores_a_linear_code_near_one_and_imagined_noise_no_better_than_a_constant():
+    """The readout is fitted on the k = 0 features only: applied to latents that have lost the
+    state (noise at k = 3), it does worse than predicting the mean (R² < 0)."""
+    rng = np.random.default_rng(1)
+    mix = rng.normal(size=(2, 6))
+    states = [rng.normal(size=(300, 2)) for _ in range(8)]
+    coded = {0: [(s @ mix, s) for s in states], 3: [(rng.normal(size=(300, 6)), s) for s in states]}
+    scores = probe(coded, components=2, scales=2)
+    assert np.all(scores[0] > 0.95) and np.all(scores[3] < 0)

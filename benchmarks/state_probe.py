@@ -1,0 +1,148 @@
+"""How much of the physical state a checkpoint's latent holds, filtered and imagined.
+
+    python -m benchmarks.state_probe CKPT [CKPT ...] [--episodes 32] [--scales 1.0 0.3]
+                                    [--horizons 0 1 3 7 15] [--context 5] [--seed 0]
+
+A linear probe of the representation. Episodes of the checkpoints' task are played with uniform
+random actions in [−s, s] for each `--scales` s (the same episodes for every checkpoint, so
+methods are compared on the same states; small s keeps cartpole's pole up longer), and at every
+agent step the task's own low-dimensional observation is read off the physics (cartpole:
+cart position, cos and sin of the pole angle, cart and pole velocities). Per checkpoint, a ridge
+regression from the posterior features (from frame `--context` on) to each component is fitted
+on half of the episodes and scored (R²) on the other half, both ways round. Horizon k > 0
+applies the same readout to the prior rolled k agent steps open loop from the posterior, with
+the actions the episode took, against the state k steps later: where R² falls to 0 or below
+(worse than guessing the mean) the imagined latent no longer says where the system is, so the
+actor's imagined returns over that horizon are guesses. Ridge α = 100 on standardised features;
+the frames of one episode are far from independent, so a few dozen episodes are needed before
+held-out R² means much (16 gave 0.17 for cartpole's sin θ where 48 gave 0.28). A diagnostic of docs/results.md (why the baselines learn cartpole-balance
+more slowly).
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dreaming_cli.envs import gl
+from dreaming_cli.training.restore import restore_agent
+
+from benchmarks.model_ranking import bare
+from benchmarks.reacher_targets import ridge_r2
+
+
+def state_vector(env) -> np.ndarray:
+    """The task's own observation (what a state-based agent would get), flattened."""
+    raw = bare(env)
+    obs = raw.task.get_observation(raw.physics)
+    return np.concatenate([np.asarray(v, np.float64).ravel() for v in obs.values()])
+
+
+def component_names(env) -> list[str]:
+    raw = bare(env)
+    names = []
+    for key, value in raw.task.get_observation(raw.physics).items():
+        size = np.asarray(value).size
+        names += [key] if size == 1 else [f"{key}[{i}]" for i in range(size)]
+    return names
+
+
+def play(env, episodes: int, scales: list[float], seed: int) -> list[dict[str, np.ndarray]]:
+    """Random-action episodes: frames, the actions that led into them, the state at each."""
+    rng = np.random.default_rng(seed)
+    action_dim = env.action_spec().shape[0]
+    out = []
+    for i in range(episodes):
+        scale = scales[i % len(scales)]
+        time_step = env.reset()
+        images, actions, states = [time_step.observation["image"]], [np.zeros(action_dim)], [state_vector(env)]
+        while not time_step.last():
+            action = rng.uniform(-scale, scale, action_dim)
+            time_step = env.step(action)
+            images.append(time_step.observation["image"])
+            actions.append(action)
+            states.append(state_vector(env))
+        out.append({"image": np.stack(images), "action": np.stack(actions).astype(np.float32),
+                    "state": np.stack(states)})
+    return out
+
+
+@torch.no_grad()
+def features(agent, episodes, horizons: list[int], context: int) -> dict[int, list[tuple[np.ndarray, np.ndarray]]]:
+    """Per horizon k, per episode: (latent features at t + k imagined from t, true state at t + k)."""
+    wm = agent.world_model
+    image = torch.as_tensor(np.stack([e["image"] for e in episodes]))
+    action = torch.as_tensor(np.stack([e["action"] for e in episodes]))
+    post, _ = wm.rssm.observe(wm.encoder(agent.objective.act_view(image)), action)
+    length = image.shape[1]
+    out = {}
+    for k in horizons:
+        starts = length - k - context
+        state = post.map(lambda x: x[:, context:context + starts].reshape(-1, x.shape[-1]))
+        for j in range(1, k + 1):
+            step_action = action[:, context + j:context + j + starts].reshape(-1, action.shape[-1])
+            state = wm.rssm.img_step(state, step_action)
+        feat = state.feat.reshape(len(episodes), starts, -1).numpy()
+        out[k] = [(feat[i], e["state"][context + k:context + k + starts]) for i, e in enumerate(episodes)]
+    return out
+
+
+def probe(per_horizon, components: int, scales: int) -> dict[int, np.ndarray]:
+    """R² per component and horizon, the readout fitted on the posterior (k = 0) features of
+    one half of the episodes and scored on the other half, both ways round. Episode i was
+    played at scale i mod `scales`, so the halves alternate in runs of `scales`: each holds
+    every scale."""
+    n = len(per_horizon[0])
+    folds = [[i for i in range(n) if (i // scales) % 2 == f] for f in (0, 1)]
+    scores = {k: np.zeros(components) for k in per_horizon}
+    for train, test in (folds, folds[::-1]):
+        x = np.concatenate([per_horizon[0][i][0] for i in train])
+        y = np.concatenate([per_horizon[0][i][1] for i in train])
+        for k, pairs in per_horizon.items():
+            xt = np.concatenate([pairs[i][0] for i in test])
+            yt = np.concatenate([pairs[i][1] for i in test])
+            for c in range(components):
+                scores[k][c] += ridge_r2(x, y[:, c], xt, yt[:, c], alpha=100.0) / 2
+    return scores
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("checkpoints", type=Path, nargs="+")
+    parser.add_argument("--episodes", type=int, default=32)
+    parser.add_argument("--scales", type=float, nargs="+", default=[1.0, 0.3])
+    parser.add_argument("--horizons", type=int, nargs="+", default=[0, 1, 3, 7, 15])
+    parser.add_argument("--context", type=int, default=5, help="filtered frames before the first probed one")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    if args.episodes < 2 * len(args.scales) or 0 not in args.horizons:
+        parser.error("needs ≥ 2 episodes per scale and horizon 0 (the readout is fitted there)")
+    gl.select_gl_backend()
+    from dreaming_cli.envs.from_config import env_from_config
+
+    torch.set_num_threads(1)
+    restored = [restore_agent(path, device=torch.device("cpu")) for path in args.checkpoints]
+    cfg = restored[0].cfg
+    for r in restored[1:]:
+        if (r.cfg.task, r.cfg.env) != (cfg.task, cfg.env):
+            parser.error(f"{r.path} is not of {cfg.task} with the same env settings as {restored[0].path}")
+    env = env_from_config(cfg, seed=args.seed)
+    names = component_names(env)
+    episodes = play(env, args.episodes, args.scales, args.seed)
+    print(f"{cfg.task}: {len(episodes)} random-action episodes (scales {args.scales}), "
+          f"{len(episodes[0]['image']) - 1} agent steps each; R² of a ridge readout (α = 100) on held-out episodes")
+    for r in restored:
+        torch.manual_seed(args.seed)  # the posterior and prior samples
+        per_horizon = features(r.agent, episodes, sorted(set(args.horizons)), args.context)
+        scores = probe(per_horizon, len(names), len(args.scales))
+        step = int(r.checkpoint["counters"]["step"])
+        print(f"\n{r.path} ({r.cfg.objective.method}, step {step})")
+        print(f"{'component':>12}  " + "  ".join(f"k={k:<3d}" for k in scores))
+        for c, name in enumerate(names):
+            print(f"{name:>12}  " + "  ".join(f"{scores[k][c]:5.2f}" for k in scores))
+
+
+if __name__ == "__main__":
+    main()
