@@ -38,13 +38,17 @@ def target_offset(image: np.ndarray) -> tuple[float, float] | None:
     return float((xs.mean() + 0.5 - half) / half), float((half - ys.mean() - 0.5) / half)
 
 
+def fit_ridge(x_train, y_train, alpha: float = 100.0):
+    """A ridge regression on features standardised on the train split, as a predictor."""
+    mu, sd = x_train.mean(0), x_train.std(0) + 1e-6
+    a1 = np.c_[(x_train - mu) / sd, np.ones(len(x_train))]
+    w = np.linalg.solve(a1.T @ a1 + alpha * np.eye(a1.shape[1]), a1.T @ y_train)
+    return lambda x: np.c_[(x - mu) / sd, np.ones(len(x))] @ w
+
+
 def ridge_r2(x_train, y_train, x_test, y_test, alpha: float = 100.0) -> float:
     """R² on the test split of a ridge regression (features standardised on the train split)."""
-    mu, sd = x_train.mean(0), x_train.std(0) + 1e-6
-    a, b = (x_train - mu) / sd, (x_test - mu) / sd
-    a1, b1 = np.c_[a, np.ones(len(a))], np.c_[b, np.ones(len(b))]
-    w = np.linalg.solve(a1.T @ a1 + alpha * np.eye(a1.shape[1]), a1.T @ y_train)
-    residual = ((b1 @ w - y_test) ** 2).sum()
+    residual = ((fit_ridge(x_train, y_train, alpha)(x_test) - y_test) ** 2).sum()
     return float(1 - residual / ((y_test - y_test.mean(0)) ** 2).sum())
 
 

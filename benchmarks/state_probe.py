@@ -1,7 +1,7 @@
 """How much of the physical state a checkpoint's latent holds, filtered and imagined.
 
     python -m benchmarks.state_probe CKPT [CKPT ...] [--episodes 32] [--scales 1.0 0.3]
-                                    [--horizons 0 1 3 7 15] [--context 5] [--seed 0]
+        [--horizons 0 1 3 7 15] [--context 5] [--readout ridge|mlp] [--where 'position[1]>0.8']
 
 A linear probe of the representation. Episodes of the checkpoints' task are played with uniform
 random actions in [−s, s] for each `--scales` s (the same episodes for every checkpoint, so
@@ -15,7 +15,9 @@ the actions the episode took, against the state k steps later: where R² falls t
 (worse than guessing the mean) the imagined latent no longer says where the system is, so the
 actor's imagined returns over that horizon are guesses. Ridge α = 100 on standardised features;
 the frames of one episode are far from independent, so a few dozen episodes are needed before
-held-out R² means much (16 gave 0.17 for cartpole's sin θ where 48 gave 0.28). A diagnostic of docs/results.md (why the baselines learn cartpole-balance
+held-out R² means much (16 gave 0.17 for cartpole's sin θ where 48 gave 0.28). `--readout mlp`
+fits a small MLP instead (is the state there at all, not only linearly); `--where` keeps the
+frames whose state passes a condition (cartpole near upright: `'position[1]>0.8'`, cos θ). A diagnostic of docs/results.md (why the baselines learn cartpole-balance
 more slowly).
 """
 from __future__ import annotations
@@ -30,7 +32,7 @@ from dreaming_cli.envs import gl
 from dreaming_cli.training.restore import restore_agent
 
 from benchmarks.model_ranking import bare
-from benchmarks.reacher_targets import ridge_r2
+from benchmarks.reacher_targets import fit_ridge
 
 
 def state_vector(env) -> np.ndarray:
@@ -89,22 +91,70 @@ def features(agent, episodes, horizons: list[int], context: int) -> dict[int, li
     return out
 
 
-def probe(per_horizon, components: int, scales: int) -> dict[int, np.ndarray]:
+def fit_mlp(x_train, y_train, seed: int = 0, updates: int = 1500):
+    """A two-layer MLP readout (256 units, ELU), standardised inputs and targets, as a predictor:
+    what neither it nor the ridge can read off the latent, the latent hardly holds."""
+    generator = torch.Generator().manual_seed(seed)
+    mu, sd = x_train.mean(0), x_train.std(0) + 1e-6
+    y_mu, y_sd = y_train.mean(0), y_train.std(0) + 1e-6
+    x = torch.as_tensor((x_train - mu) / sd, dtype=torch.float32)
+    y = torch.as_tensor((y_train - y_mu) / y_sd, dtype=torch.float32)
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        net = torch.nn.Sequential(torch.nn.Linear(x.shape[1], 256), torch.nn.ELU(),
+                                  torch.nn.Linear(256, 256), torch.nn.ELU(), torch.nn.Linear(256, y.shape[1]))
+    optimiser = torch.optim.Adam(net.parameters(), 1e-3, weight_decay=1e-4)
+    for _ in range(updates):
+        batch = torch.randint(0, len(x), (256,), generator=generator)
+        loss = ((net(x[batch]) - y[batch]) ** 2).mean()
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+
+    def predict(features: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            out = net(torch.as_tensor((features - mu) / sd, dtype=torch.float32)).numpy()
+        return out * y_sd + y_mu
+
+    return predict
+
+
+READOUTS = {"ridge": lambda x, y: fit_ridge(x, y, alpha=100.0), "mlp": fit_mlp}
+
+
+def parse_where(condition: str, names: list[str]) -> tuple[int, str, float]:
+    """`"position[1]>0.8"` -> (component index, ">", 0.8)."""
+    for op in (">", "<"):
+        name, sep, value = condition.partition(op)
+        if sep and name.strip() in names:
+            return names.index(name.strip()), op, float(value)
+    raise ValueError(f"--where {condition!r}: expected NAME>VALUE or NAME<VALUE, NAME one of {names}")
+
+
+def probe(per_horizon, scales: int, readout: str = "ridge",
+          where: tuple[int, str, float] | None = None) -> dict[int, np.ndarray]:
     """R² per component and horizon, the readout fitted on the posterior (k = 0) features of
     one half of the episodes and scored on the other half, both ways round. Episode i was
     played at scale i mod `scales`, so the halves alternate in runs of `scales`: each holds
-    every scale."""
+    every scale. `where` keeps only the frames whose state passes it, in fitting and scoring."""
+
+    def stack(pairs, episodes):
+        x = np.concatenate([pairs[i][0] for i in episodes])
+        y = np.concatenate([pairs[i][1] for i in episodes])
+        if where is not None:
+            index, op, value = where
+            keep = y[:, index] > value if op == ">" else y[:, index] < value
+            x, y = x[keep], y[keep]
+        return x, y
+
     n = len(per_horizon[0])
     folds = [[i for i in range(n) if (i // scales) % 2 == f] for f in (0, 1)]
-    scores = {k: np.zeros(components) for k in per_horizon}
+    scores = {k: 0.0 for k in per_horizon}
     for train, test in (folds, folds[::-1]):
-        x = np.concatenate([per_horizon[0][i][0] for i in train])
-        y = np.concatenate([per_horizon[0][i][1] for i in train])
+        predict = READOUTS[readout](*stack(per_horizon[0], train))
         for k, pairs in per_horizon.items():
-            xt = np.concatenate([pairs[i][0] for i in test])
-            yt = np.concatenate([pairs[i][1] for i in test])
-            for c in range(components):
-                scores[k][c] += ridge_r2(x, y[:, c], xt, yt[:, c], alpha=100.0) / 2
+            x, y = stack(pairs, test)
+            scores[k] += (1 - ((predict(x) - y) ** 2).sum(0) / ((y - y.mean(0)) ** 2).sum(0)) / 2
     return scores
 
 
@@ -115,6 +165,8 @@ def main() -> None:
     parser.add_argument("--scales", type=float, nargs="+", default=[1.0, 0.3])
     parser.add_argument("--horizons", type=int, nargs="+", default=[0, 1, 3, 7, 15])
     parser.add_argument("--context", type=int, default=5, help="filtered frames before the first probed one")
+    parser.add_argument("--readout", choices=sorted(READOUTS), default="ridge")
+    parser.add_argument("--where", default=None, help="only frames whose state passes, e.g. 'position[1]>0.8'")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     if args.episodes < 2 * len(args.scales) or 0 not in args.horizons:
@@ -130,13 +182,18 @@ def main() -> None:
             parser.error(f"{r.path} is not of {cfg.task} with the same env settings as {restored[0].path}")
     env = env_from_config(cfg, seed=args.seed)
     names = component_names(env)
+    try:
+        where = parse_where(args.where, names) if args.where else None
+    except ValueError as exc:
+        parser.error(str(exc))
     episodes = play(env, args.episodes, args.scales, args.seed)
     print(f"{cfg.task}: {len(episodes)} random-action episodes (scales {args.scales}), "
-          f"{len(episodes[0]['image']) - 1} agent steps each; R² of a ridge readout (α = 100) on held-out episodes")
+          f"{len(episodes[0]['image']) - 1} agent steps each; R² of a {args.readout} readout on held-out episodes"
+          + (f", frames with {args.where} only" if where else ""))
     for r in restored:
         torch.manual_seed(args.seed)  # the posterior and prior samples
         per_horizon = features(r.agent, episodes, sorted(set(args.horizons)), args.context)
-        scores = probe(per_horizon, len(names), len(args.scales))
+        scores = probe(per_horizon, len(args.scales), args.readout, where)
         step = int(r.checkpoint["counters"]["step"])
         print(f"\n{r.path} ({r.cfg.objective.method}, step {step})")
         print(f"{'component':>12}  " + "  ".join(f"k={k:<3d}" for k in scores))

@@ -9,7 +9,7 @@ from dm_control import suite
 from benchmarks.actor_only import agent_from_checkpoint
 from benchmarks.model_ranking import copy_scene, spearman, true_return
 from benchmarks.reacher_targets import ridge_r2, target_offset
-from benchmarks.state_probe import component_names, features, play, probe, state_vector
+from benchmarks.state_probe import component_names, features, parse_where, play, probe, state_vector
 from dreaming_cli.agent.build import build_agent
 from dreaming_cli.agent.rssm import State
 from dreaming_cli.config import build_config
@@ -134,5 +134,21 @@ def test_state_probe_scores_a_linear_code_near_one_and_imagined_noise_no_better_
     mix = rng.normal(size=(2, 6))
     states = [rng.normal(size=(300, 2)) for _ in range(8)]
     coded = {0: [(s @ mix, s) for s in states], 3: [(rng.normal(size=(300, 6)), s) for s in states]}
-    scores = probe(coded, components=2, scales=2)
+    scores = probe(coded, scales=2)
     assert np.all(scores[0] > 0.95) and np.all(scores[3] < 0)
+
+
+def test_state_probe_mlp_reads_a_nonlinear_code_the_ridge_cannot_and_where_picks_frames():
+    rng = np.random.default_rng(2)
+    states = [rng.uniform(-1, 1, size=(200, 2)) for _ in range(8)]
+    squared = {0: [(np.c_[s[:, :1] ** 2, s[:, 1:] ** 2, rng.normal(size=(200, 2))], s ** 2) for s in states]}
+    signs = {0: [(np.c_[np.abs(s), rng.normal(size=(200, 2))], s) for s in states]}  # sign lost
+    assert np.all(probe(squared, scales=1, readout="mlp")[0] > 0.9)
+    assert np.all(probe(signs, scales=1, readout="ridge")[0] < 0.1)
+    # only frames with state[0] > 0: there |x| = x, so the first component becomes readable
+    where = parse_where("position[0]>0", ["position[0]", "position[1]"])
+    assert where == (0, ">", 0.0)
+    kept = probe(signs, scales=1, readout="ridge", where=where)[0]
+    assert kept[0] > 0.75 and kept[1] < 0.1
+    with pytest.raises(ValueError, match="NAME>VALUE"):
+        parse_where("velocity>1", ["position[0]"])
