@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from dreaming_cli.envs import gl
+from dreaming_cli.errors import UserError
 from dreaming_cli.training.restore import restore_agent
 
 from benchmarks.model_ranking import bare
@@ -175,7 +176,10 @@ def main() -> None:
     from dreaming_cli.envs.from_config import env_from_config
 
     torch.set_num_threads(1)
-    restored = [restore_agent(path, device=torch.device("cpu")) for path in args.checkpoints]
+    try:
+        restored = [restore_agent(path, device=torch.device("cpu")) for path in args.checkpoints]
+    except UserError as exc:
+        parser.error(str(exc))
     cfg = restored[0].cfg
     for r in restored[1:]:
         if (r.cfg.task, r.cfg.env) != (cfg.task, cfg.env):
