@@ -1,7 +1,7 @@
 """How much of the physical state a checkpoint's latent holds, filtered and imagined.
 
     python -m benchmarks.state_probe CKPT [CKPT ...] [--episodes 32] [--scales 1.0 0.3]
-        [--horizons 0 1 3 7 15] [--context 5] [--readout ridge|mlp] [--where 'position[1]>0.8']
+        [--horizons 0 1 3 7 15] [--context 5] [--readout ridge|mlp] [--where 'position[1]>0.8'] [--pixels]
 
 A linear probe of the representation. Episodes of the checkpoints' task are played with uniform
 random actions in [−s, s] for each `--scales` s (the same episodes for every checkpoint, so
@@ -17,12 +17,15 @@ actor's imagined returns over that horizon are guesses. Ridge α = 100 on standa
 the frames of one episode are far from independent, so a few dozen episodes are needed before
 held-out R² means much (16 gave 0.17 for cartpole's sin θ where 48 gave 0.28). `--readout mlp`
 fits a small MLP instead (is the state there at all, not only linearly); `--where` keeps the
-frames whose state passes a condition (cartpole near upright: `'position[1]>0.8'`, cos θ). A diagnostic of docs/results.md (why the baselines learn cartpole-balance
+frames whose state passes a condition (cartpole near upright: `'position[1]>0.8'`, cos θ);
+`--pixels` adds the control: a small CNN trained on the frames (t − 1, t) themselves, the same
+folds, so that what the latents lack can be told apart from what the images never showed. A diagnostic of docs/results.md (why the baselines learn cartpole-balance
 more slowly).
 """
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -120,7 +123,53 @@ def fit_mlp(x_train, y_train, seed: int = 0, updates: int = 1500):
     return predict
 
 
-READOUTS = {"ridge": lambda x, y: fit_ridge(x, y, alpha=100.0), "mlp": fit_mlp}
+def fit_cnn(x_train, y_train, seed: int = 0, updates: int = 1000):
+    """The control: a small CNN (four 4×4 stride-2 convs) trained on the pixels themselves.
+    Rows of `x_train` are two frames (t − 1, t) flattened from uint8 (2, S, S, 3), so that
+    velocities are readable too. What it reads and the latent's readouts do not is in the
+    images and lost by the representation."""
+    size = int(round((x_train.shape[1] / 6) ** 0.5))
+
+    def tensor(x: np.ndarray) -> torch.Tensor:
+        frames = torch.as_tensor(x.reshape(len(x), 2, size, size, 3))
+        return (frames.permute(0, 1, 4, 2, 3).reshape(len(x), 6, size, size).float() / 255) - 0.5
+
+    generator = torch.Generator().manual_seed(seed)
+    y_mu, y_sd = y_train.mean(0), y_train.std(0) + 1e-6
+    y = torch.as_tensor((y_train - y_mu) / y_sd, dtype=torch.float32)
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        layers, depth = [], 6
+        for out in (16, 32, 64, 64):
+            layers += [torch.nn.Conv2d(depth, out, 4, 2, padding=1), torch.nn.ReLU()]
+            depth = out
+        net = torch.nn.Sequential(*layers, torch.nn.Flatten(), torch.nn.Linear(64 * (size // 16) ** 2, y.shape[1]))
+    optimiser = torch.optim.Adam(net.parameters(), 1e-3)
+    for _ in range(updates):
+        batch = torch.randint(0, len(x_train), (64,), generator=generator).numpy()
+        loss = ((net(tensor(x_train[batch])) - y[batch]) ** 2).mean()
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+
+    def predict(x: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            out = torch.cat([net(tensor(x[i:i + 256])) for i in range(0, len(x), 256)]).numpy()
+        return out * y_sd + y_mu
+
+    return predict
+
+
+def pixel_pairs(episodes, context: int) -> dict[int, list[tuple[np.ndarray, np.ndarray]]]:
+    """Horizon 0 only: frames (t − 1, t) flattened, beside the state at t, from `context` on."""
+    pairs = []
+    for e in episodes:
+        frames = np.stack([e["image"][context - 1:-1], e["image"][context:]], 1)
+        pairs.append((frames.reshape(len(frames), -1), e["state"][context:]))
+    return {0: pairs}
+
+
+READOUTS = {"ridge": lambda x, y: fit_ridge(x, y, alpha=100.0), "mlp": fit_mlp, "cnn": fit_cnn}
 
 
 def parse_where(condition: str, names: list[str]) -> tuple[int, str, float]:
@@ -132,12 +181,13 @@ def parse_where(condition: str, names: list[str]) -> tuple[int, str, float]:
     raise ValueError(f"--where {condition!r}: expected NAME>VALUE or NAME<VALUE, NAME one of {names}")
 
 
-def probe(per_horizon, scales: int, readout: str = "ridge",
+def probe(per_horizon, scales: int, readout: str | Callable = "ridge",
           where: tuple[int, str, float] | None = None) -> dict[int, np.ndarray]:
     """R² per component and horizon, the readout fitted on the posterior (k = 0) features of
     one half of the episodes and scored on the other half, both ways round. Episode i was
     played at scale i mod `scales`, so the halves alternate in runs of `scales`: each holds
-    every scale. `where` keeps only the frames whose state passes it, in fitting and scoring."""
+    every scale. `where` keeps only the frames whose state passes it, in fitting and scoring.
+    `readout` names one of READOUTS, or is a fit function (x, y) -> predictor."""
 
     def stack(pairs, episodes):
         x = np.concatenate([pairs[i][0] for i in episodes])
@@ -152,7 +202,8 @@ def probe(per_horizon, scales: int, readout: str = "ridge",
     folds = [[i for i in range(n) if (i // scales) % 2 == f] for f in (0, 1)]
     scores = {k: 0.0 for k in per_horizon}
     for train, test in (folds, folds[::-1]):
-        predict = READOUTS[readout](*stack(per_horizon[0], train))
+        fit = READOUTS[readout] if isinstance(readout, str) else readout
+        predict = fit(*stack(per_horizon[0], train))
         for k, pairs in per_horizon.items():
             x, y = stack(pairs, test)
             scores[k] += (1 - ((predict(x) - y) ** 2).sum(0) / ((y - y.mean(0)) ** 2).sum(0)) / 2
@@ -166,7 +217,8 @@ def main() -> None:
     parser.add_argument("--scales", type=float, nargs="+", default=[1.0, 0.3])
     parser.add_argument("--horizons", type=int, nargs="+", default=[0, 1, 3, 7, 15])
     parser.add_argument("--context", type=int, default=5, help="filtered frames before the first probed one")
-    parser.add_argument("--readout", choices=sorted(READOUTS), default="ridge")
+    parser.add_argument("--readout", choices=("mlp", "ridge"), default="ridge")
+    parser.add_argument("--pixels", action="store_true", help="also the control: a CNN on the frames themselves")
     parser.add_argument("--where", default=None, help="only frames whose state passes, e.g. 'position[1]>0.8'")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -194,6 +246,13 @@ def main() -> None:
     print(f"{cfg.task}: {len(episodes)} random-action episodes (scales {args.scales}), "
           f"{len(episodes[0]['image']) - 1} agent steps each; R² of a {args.readout} readout on held-out episodes"
           + (f", frames with {args.where} only" if where else ""))
+    if args.context < 1:
+        parser.error("--context must be ≥ 1")
+    if args.pixels:
+        scores = probe(pixel_pairs(episodes, args.context), len(args.scales), "cnn", where)
+        print("\nthe frames themselves (t − 1, t), a CNN readout, k = 0")
+        for c, name in enumerate(names):
+            print(f"{name:>12}  {scores[0][c]:5.2f}")
     for r in restored:
         torch.manual_seed(args.seed)  # the posterior and prior samples
         per_horizon = features(r.agent, episodes, sorted(set(args.horizons)), args.context)

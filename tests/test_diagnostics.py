@@ -9,7 +9,8 @@ from dm_control import suite
 from benchmarks.actor_only import agent_from_checkpoint
 from benchmarks.model_ranking import copy_scene, spearman, true_return
 from benchmarks.reacher_targets import ridge_r2, target_offset
-from benchmarks.state_probe import component_names, features, parse_where, play, probe, state_vector
+from benchmarks.state_probe import (
+    component_names, features, fit_cnn, fit_mlp, parse_where, pixel_pairs, play, probe, state_vector)
 from dreaming_cli.agent.build import build_agent
 from dreaming_cli.agent.rssm import State
 from dreaming_cli.config import build_config
@@ -143,7 +144,7 @@ def test_state_probe_mlp_reads_a_nonlinear_code_the_ridge_cannot_and_where_picks
     states = [rng.uniform(-1, 1, size=(200, 2)) for _ in range(8)]
     squared = {0: [(np.c_[s[:, :1] ** 2, s[:, 1:] ** 2, rng.normal(size=(200, 2))], s ** 2) for s in states]}
     signs = {0: [(np.c_[np.abs(s), rng.normal(size=(200, 2))], s) for s in states]}  # sign lost
-    assert np.all(probe(squared, scales=1, readout="mlp")[0] > 0.9)
+    assert np.all(probe(squared, scales=1, readout=lambda x, y: fit_mlp(x, y, updates=500))[0] > 0.9)
     assert np.all(probe(signs, scales=1, readout="ridge")[0] < 0.1)
     # only frames with state[0] > 0: there |x| = x, so the first component becomes readable
     where = parse_where("position[0]>0", ["position[0]", "position[1]"])
@@ -152,3 +153,20 @@ def test_state_probe_mlp_reads_a_nonlinear_code_the_ridge_cannot_and_where_picks
     assert kept[0] > 0.75 and kept[1] < 0.1
     with pytest.raises(ValueError, match="NAME>VALUE"):
         parse_where("velocity>1", ["position[0]"])
+
+
+def test_state_probe_pixel_control_reads_what_the_frames_show():
+    """The CNN control on two 16 × 16 frames: a bright column whose place is the state's first
+    component, and a second component readable only as the change between the frames."""
+    rng = np.random.default_rng(3)
+    episodes = []
+    for _ in range(8):
+        cols = rng.integers(0, 16, 41)
+        image = np.zeros((41, 16, 16, 3), np.uint8)
+        image[np.arange(41), :, cols] = 255
+        state = np.c_[cols, np.r_[0, np.diff(cols)]].astype(np.float64)
+        episodes.append({"image": image, "state": state})
+    pairs = pixel_pairs(episodes, context=1)
+    assert pairs[0][0][0].shape == (40, 2 * 16 * 16 * 3) and pairs[0][0][1][0, 0] == episodes[0]["state"][1, 0]
+    scores = probe(pairs, scales=1, readout=lambda x, y: fit_cnn(x, y, updates=300))[0]
+    assert scores[0] > 0.8 and scores[1] > 0.5
