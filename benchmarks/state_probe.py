@@ -236,29 +236,39 @@ def main() -> None:
     for r in restored[1:]:
         if (r.cfg.task, r.cfg.env) != (cfg.task, cfg.env):
             parser.error(f"{r.path} is not of {cfg.task} with the same env settings as {restored[0].path}")
-    env = env_from_config(cfg, seed=args.seed)
+    if args.context < 1:
+        parser.error("--context must be ≥ 1")
+    # The methods that crop render larger frames (docs/method.md): each checkpoint sees the
+    # episodes rendered as it was trained, the same actions and so the same physics states.
+    episodes_at: dict[int, list] = {}
+    for r in restored:
+        if r.cfg.render_size not in episodes_at:
+            env = env_from_config(r.cfg, seed=args.seed)
+            episodes_at[r.cfg.render_size] = play(env, args.episodes, args.scales, args.seed)
+    first = next(iter(episodes_at.values()))
+    for other in episodes_at.values():
+        assert all(np.array_equal(a["state"], b["state"]) for a, b in zip(first, other)), "renders changed the physics"
     names = component_names(env)
     try:
         where = parse_where(args.where, names) if args.where else None
     except ValueError as exc:
         parser.error(str(exc))
-    episodes = play(env, args.episodes, args.scales, args.seed)
-    print(f"{cfg.task}: {len(episodes)} random-action episodes (scales {args.scales}), "
-          f"{len(episodes[0]['image']) - 1} agent steps each; R² of a {args.readout} readout on held-out episodes"
+    print(f"{cfg.task}: {len(first)} random-action episodes (scales {args.scales}), "
+          f"{len(first[0]['image']) - 1} agent steps each; R² of a {args.readout} readout on held-out episodes"
           + (f", frames with {args.where} only" if where else ""))
-    if args.context < 1:
-        parser.error("--context must be ≥ 1")
     if args.pixels:
-        scores = probe(pixel_pairs(episodes, args.context), len(args.scales), "cnn", where)
-        print("\nthe frames themselves (t − 1, t), a CNN readout, k = 0")
+        size = min(episodes_at)
+        scores = probe(pixel_pairs(episodes_at[size], args.context), len(args.scales), "cnn", where)
+        print(f"\nthe frames themselves ({size} × {size}, t − 1 and t), a CNN readout, k = 0")
         for c, name in enumerate(names):
             print(f"{name:>12}  {scores[0][c]:5.2f}")
     for r in restored:
         torch.manual_seed(args.seed)  # the posterior and prior samples
+        episodes = episodes_at[r.cfg.render_size]
         per_horizon = features(r.agent, episodes, sorted(set(args.horizons)), args.context)
         scores = probe(per_horizon, len(args.scales), args.readout, where)
         step = int(r.checkpoint["counters"]["step"])
-        print(f"\n{r.path} ({r.cfg.objective.method}, step {step})")
+        print(f"\n{r.path} ({r.cfg.objective.method}, step {step}, frames {r.cfg.render_size} × {r.cfg.render_size})")
         print(f"{'component':>12}  " + "  ".join(f"k={k:<3d}" for k in scores))
         for c, name in enumerate(names):
             print(f"{name:>12}  " + "  ".join(f"{scores[k][c]:5.2f}" for k in scores))
