@@ -95,32 +95,49 @@ def features(agent, episodes, horizons: list[int], context: int) -> dict[int, li
     return out
 
 
-def fit_mlp(x_train, y_train, seed: int = 0, updates: int = 1500):
-    """A two-layer MLP readout (256 units, ELU), standardised inputs and targets, as a predictor:
-    what neither it nor the ridge can read off the latent, the latent hardly holds."""
+def train_readout(make_net: Callable[[int], torch.nn.Module], inputs: Callable[[np.ndarray], torch.Tensor],
+                  x_train: np.ndarray, y_train: np.ndarray, seed: int, updates: int, batch_size: int,
+                  weight_decay: float = 0.0, chunk: int | None = None) -> Callable[[np.ndarray], np.ndarray]:
+    """Fit `make_net(targets)` to standardised targets by Adam (lr 1e-3) on seeded minibatches
+    of `inputs(rows)`; returns a predictor in the targets' own units. The net is built under
+    its own seed without touching the global generator; `chunk` bounds the rows per forward
+    pass when predicting (None: all at once)."""
     generator = torch.Generator().manual_seed(seed)
-    mu, sd = x_train.mean(0), x_train.std(0) + 1e-6
     y_mu, y_sd = y_train.mean(0), y_train.std(0) + 1e-6
-    x = torch.as_tensor((x_train - mu) / sd, dtype=torch.float32)
     y = torch.as_tensor((y_train - y_mu) / y_sd, dtype=torch.float32)
     with torch.random.fork_rng():
         torch.manual_seed(seed)
-        net = torch.nn.Sequential(torch.nn.Linear(x.shape[1], 256), torch.nn.ELU(),
-                                  torch.nn.Linear(256, 256), torch.nn.ELU(), torch.nn.Linear(256, y.shape[1]))
-    optimiser = torch.optim.Adam(net.parameters(), 1e-3, weight_decay=1e-4)
+        net = make_net(y.shape[1])
+    optimiser = torch.optim.Adam(net.parameters(), 1e-3, weight_decay=weight_decay)
     for _ in range(updates):
-        batch = torch.randint(0, len(x), (256,), generator=generator)
-        loss = ((net(x[batch]) - y[batch]) ** 2).mean()
+        batch = torch.randint(0, len(x_train), (batch_size,), generator=generator).numpy()
+        loss = ((net(inputs(x_train[batch])) - y[batch]) ** 2).mean()
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
 
-    def predict(features: np.ndarray) -> np.ndarray:
+    def predict(x: np.ndarray) -> np.ndarray:
+        step = chunk or max(len(x), 1)
         with torch.no_grad():
-            out = net(torch.as_tensor((features - mu) / sd, dtype=torch.float32)).numpy()
+            out = torch.cat([net(inputs(x[i:i + step])) for i in range(0, len(x), step)]).numpy()
         return out * y_sd + y_mu
 
     return predict
+
+
+def fit_mlp(x_train, y_train, seed: int = 0, updates: int = 1500):
+    """A two-layer MLP readout (256 units, ELU), standardised inputs and targets, as a predictor:
+    what neither it nor the ridge can read off the latent, the latent hardly holds."""
+    mu, sd = x_train.mean(0), x_train.std(0) + 1e-6
+
+    def make_net(targets: int) -> torch.nn.Module:
+        return torch.nn.Sequential(torch.nn.Linear(x_train.shape[1], 256), torch.nn.ELU(),
+                                   torch.nn.Linear(256, 256), torch.nn.ELU(), torch.nn.Linear(256, targets))
+
+    def inputs(x: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor((x - mu) / sd, dtype=torch.float32)
+
+    return train_readout(make_net, inputs, x_train, y_train, seed, updates, batch_size=256, weight_decay=1e-4)
 
 
 def fit_cnn(x_train, y_train, seed: int = 0, updates: int = 1000):
@@ -130,34 +147,18 @@ def fit_cnn(x_train, y_train, seed: int = 0, updates: int = 1000):
     images and lost by the representation."""
     size = int(round((x_train.shape[1] / 6) ** 0.5))
 
-    def tensor(x: np.ndarray) -> torch.Tensor:
-        frames = torch.as_tensor(x.reshape(len(x), 2, size, size, 3))
-        return (frames.permute(0, 1, 4, 2, 3).reshape(len(x), 6, size, size).float() / 255) - 0.5
-
-    generator = torch.Generator().manual_seed(seed)
-    y_mu, y_sd = y_train.mean(0), y_train.std(0) + 1e-6
-    y = torch.as_tensor((y_train - y_mu) / y_sd, dtype=torch.float32)
-    with torch.random.fork_rng():
-        torch.manual_seed(seed)
+    def make_net(targets: int) -> torch.nn.Module:
         layers, depth = [], 6
         for out in (16, 32, 64, 64):
             layers += [torch.nn.Conv2d(depth, out, 4, 2, padding=1), torch.nn.ReLU()]
             depth = out
-        net = torch.nn.Sequential(*layers, torch.nn.Flatten(), torch.nn.Linear(64 * (size // 16) ** 2, y.shape[1]))
-    optimiser = torch.optim.Adam(net.parameters(), 1e-3)
-    for _ in range(updates):
-        batch = torch.randint(0, len(x_train), (64,), generator=generator).numpy()
-        loss = ((net(tensor(x_train[batch])) - y[batch]) ** 2).mean()
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
+        return torch.nn.Sequential(*layers, torch.nn.Flatten(), torch.nn.Linear(64 * (size // 16) ** 2, targets))
 
-    def predict(x: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            out = torch.cat([net(tensor(x[i:i + 256])) for i in range(0, len(x), 256)]).numpy()
-        return out * y_sd + y_mu
+    def inputs(x: np.ndarray) -> torch.Tensor:
+        frames = torch.as_tensor(x.reshape(len(x), 2, size, size, 3))
+        return (frames.permute(0, 1, 4, 2, 3).reshape(len(x), 6, size, size).float() / 255) - 0.5
 
-    return predict
+    return train_readout(make_net, inputs, x_train, y_train, seed, updates, batch_size=64, chunk=256)
 
 
 def pixel_pairs(episodes, context: int) -> dict[int, list[tuple[np.ndarray, np.ndarray]]]:
@@ -210,6 +211,25 @@ def probe(per_horizon, scales: int, readout: str | Callable = "ridge",
     return scores
 
 
+def episodes_per_render_size(cfgs, episodes: int, scales: list[float], seed: int):
+    """The same random-action episodes rendered once per frame size among `cfgs`: the methods
+    that crop render larger frames (docs/method.md), and each checkpoint is probed on frames
+    as it was trained, with the same actions and so the same physics states (checked). Returns
+    {render size: episodes} and the last env built (for its observation's names)."""
+    from dreaming_cli.envs.from_config import env_from_config
+
+    episodes_at: dict[int, list] = {}
+    for cfg in cfgs:
+        if cfg.render_size not in episodes_at:
+            env = env_from_config(cfg, seed=seed)
+            episodes_at[cfg.render_size] = play(env, episodes, scales, seed)
+    first = next(iter(episodes_at.values()))
+    for size, other in episodes_at.items():
+        if not all(np.array_equal(a["state"], b["state"]) for a, b in zip(first, other)):
+            raise RuntimeError(f"the episodes rendered at {size} × {size} took other physics states")
+    return episodes_at, env
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("checkpoints", type=Path, nargs="+")
@@ -225,8 +245,6 @@ def main() -> None:
     if args.episodes < 2 * len(args.scales) or 0 not in args.horizons:
         parser.error("needs ≥ 2 episodes per scale and horizon 0 (the readout is fitted there)")
     gl.select_gl_backend()
-    from dreaming_cli.envs.from_config import env_from_config
-
     torch.set_num_threads(1)
     try:
         restored = [restore_agent(path, device=torch.device("cpu")) for path in args.checkpoints]
@@ -238,16 +256,8 @@ def main() -> None:
             parser.error(f"{r.path} is not of {cfg.task} with the same env settings as {restored[0].path}")
     if args.context < 1:
         parser.error("--context must be ≥ 1")
-    # The methods that crop render larger frames (docs/method.md): each checkpoint sees the
-    # episodes rendered as it was trained, the same actions and so the same physics states.
-    episodes_at: dict[int, list] = {}
-    for r in restored:
-        if r.cfg.render_size not in episodes_at:
-            env = env_from_config(r.cfg, seed=args.seed)
-            episodes_at[r.cfg.render_size] = play(env, args.episodes, args.scales, args.seed)
+    episodes_at, env = episodes_per_render_size([r.cfg for r in restored], args.episodes, args.scales, args.seed)
     first = next(iter(episodes_at.values()))
-    for other in episodes_at.values():
-        assert all(np.array_equal(a["state"], b["state"]) for a, b in zip(first, other)), "renders changed the physics"
     names = component_names(env)
     try:
         where = parse_where(args.where, names) if args.where else None

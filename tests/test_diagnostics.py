@@ -10,7 +10,8 @@ from benchmarks.actor_only import agent_from_checkpoint
 from benchmarks.model_ranking import copy_scene, spearman, true_return
 from benchmarks.reacher_targets import ridge_r2, target_offset
 from benchmarks.state_probe import (
-    component_names, features, fit_cnn, fit_mlp, parse_where, pixel_pairs, play, probe, state_vector)
+    component_names, episodes_per_render_size, features, fit_cnn, fit_mlp, parse_where, pixel_pairs, play, probe,
+    state_vector)
 from dreaming_cli.agent.build import build_agent
 from dreaming_cli.agent.rssm import State
 from dreaming_cli.config import build_config
@@ -99,6 +100,23 @@ def test_state_probe_reads_the_tasks_own_observation_step_for_step():
     cos, sin = episode["state"][:, 1], episode["state"][:, 2]
     np.testing.assert_allclose(cos ** 2 + sin ** 2, 1.0, atol=1e-9)
     assert np.all(np.abs(episode["action"][1:]) <= 0.5) and not episode["action"][0].any()
+
+
+def test_state_probe_renders_each_frame_size_once_over_the_same_physics():
+    """A cropping method's checkpoint is probed on its larger frames, a non-cropping one on 64 × 64,
+    both over the same episodes: one play per size, not per checkpoint, the states equal."""
+    gl.select_gl_backend()
+    cfgs = [build_config("smoke", task="cartpole-balance", overrides={"objective.method": method})
+            for method in ("dreaming", "dreamer", "dreaming")]
+    assert cfgs[0].render_size == 72 and cfgs[1].render_size == 64
+    episodes_at, env = episodes_per_render_size(cfgs, episodes=2, scales=[1.0], seed=0)
+    assert sorted(episodes_at) == [64, 72]
+    for size, episodes in episodes_at.items():
+        assert all(e["image"].shape[1:] == (size, size, 3) for e in episodes)
+    for a, b in zip(episodes_at[64], episodes_at[72]):
+        np.testing.assert_array_equal(a["state"], b["state"])
+        np.testing.assert_array_equal(a["action"], b["action"])
+    assert component_names(env)[0] == "position[0]"
 
 
 def test_state_probe_pairs_the_imagined_latent_with_the_state_k_steps_on():
