@@ -171,6 +171,23 @@ def test_checkpoint_dir_latest_and_pruning(tmp_path):
     assert load_checkpoint(directory.latest())["step"] == 30000
 
 
+def test_a_final_checkpoint_outlives_pruning(tmp_path):
+    """The checkpoint a run finished with stays as final_{step}.pt however many saves follow
+    (a run extended by --steps), the same file as its step file while that one lasts."""
+    directory = CheckpointDir(tmp_path, keep=1)
+    directory.save(100, {"step": 100})
+    ended = directory.save(200, {"step": 200}, final=True)
+    assert os.path.samefile(tmp_path / "final_000000200.pt", ended)
+    for step in (300, 400):
+        directory.save(step, {"step": step})
+    assert [step for step, _ in directory.steps()] == [400]
+    assert [(step, load_checkpoint(path)["step"]) for step, path in directory.finals()] == [(200, 200)]
+    assert load_checkpoint(directory.latest())["step"] == 400
+    # A second call (the trainer's, on resuming a finished run) keeps what is there.
+    assert directory.keep_final(directory.latest(), 200) == tmp_path / "final_000000200.pt"
+    assert load_checkpoint(tmp_path / "final_000000200.pt")["step"] == 200
+
+
 def test_kill_between_step_file_and_latest_resumes_newest(tmp_path):
     directory = CheckpointDir(tmp_path)
     directory.save(1, {"step": 1})

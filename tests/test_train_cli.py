@@ -62,6 +62,33 @@ def test_smoke_training_writes_the_run_directory(smoke_runs, method):
     assert rows[-1]["final"] == 1.0 and len(rows[-1]["eval/returns"]) == 1
 
 
+def test_extending_a_finished_run_keeps_the_agent_it_ended_with(smoke_runs, tmp_path):
+    """A larger --steps goes on from the finished checkpoint and rotates step files away
+    (keep_checkpoints), but the 400-step run's final agent stays as final_000000400.pt. The
+    thread count may change on resume (another machine), other settings may not."""
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_runs["dreamer"], run)
+    before = load_checkpoint(run / "checkpoints" / "final_000000400.pt")
+    done = dreaming("train", "cartpole-balance", "--preset", "smoke", "--method", "dreamer",
+                    "--steps", "1000", "--set", "train.keep_checkpoints=2", "--logdir", str(run))
+    assert done.returncode == 2 and "keep_checkpoints" in done.stderr  # not a setting a resume changes
+    done = dreaming("train", "cartpole-balance", "--preset", "smoke", "--method", "dreamer",
+                    "--steps", "1000", "--set", "train.threads=1", "--logdir", str(run))
+    assert done.returncode == 0, done.stderr
+    assert json.loads((run / "config.json").read_text())["train"]["threads"] == 1
+    ckpts = run / "checkpoints"
+    assert sorted(p.name for p in ckpts.glob("step_*.pt")) == [
+        "step_000000600.pt", "step_000000800.pt", "step_000001000.pt"]
+    assert sorted(p.name for p in ckpts.glob("final_*.pt")) == ["final_000000400.pt", "final_000001000.pt"]
+    kept = load_checkpoint(ckpts / "final_000000400.pt")
+    assert kept["counters"] == before["counters"] and kept["counters"]["step"] == 400
+    assert all(torch.equal(kept["agent"][k], before["agent"][k]) for k in before["agent"])
+    assert load_checkpoint(ckpts / "final_000001000.pt")["counters"]["finished"]
+    assert [r["step"] for r in read_metrics(run / "metrics.jsonl") if "final" in r] == [400, 1000]
+
+
 @pytest.mark.parametrize("method", objectives.names())
 def test_eval_scores_a_checkpoint_reproducibly(smoke_runs, method, tmp_path):
     ckpt = smoke_runs[method] / "checkpoints" / "latest.pt"

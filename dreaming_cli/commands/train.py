@@ -23,8 +23,8 @@ if TYPE_CHECKING:
     from dreaming_cli.training.trainer import Trainer
 
 
-MAY_CHANGE_ON_RESUME = ("train.steps", "device")
-"""A larger `train.steps` extends a run; a run may resume on another device."""
+MAY_CHANGE_ON_RESUME = ("train.steps", "device", "train.threads")
+"""A larger `train.steps` extends a run; a run may resume on another device, or machine."""
 
 
 def _check_same_run(saved: dict, new: dict, run_root: Path) -> None:

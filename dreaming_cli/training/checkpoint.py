@@ -184,11 +184,14 @@ class CheckpointDir:
 
     `keep` bounds the disk used: after each save only the newest `keep` step files stay (default 5,
     a few hundred MB for a Dreamer-sized agent); None keeps every one. `latest.pt` is a separate
-    link, so pruning never removes what it points at.
+    link, so pruning never removes what it points at. The checkpoint a run finished with is
+    also `final_{step:09d}.pt`, which pruning never touches: a run extended by a larger
+    `--steps` keeps the agent it ended with before.
     """
 
     LATEST = "latest.pt"
     _STEP_RE = re.compile(r"^step_(\d+)\.pt$")
+    _FINAL_RE = re.compile(r"^final_(\d+)\.pt$")
 
     def __init__(self, directory: Path, *, keep: int | None = 5) -> None:
         if keep is not None and keep < 1:
@@ -196,22 +199,40 @@ class CheckpointDir:
         self.directory = Path(directory)
         self.keep = keep
 
-    def save(self, step: int, payload: dict[str, Any]) -> Path:
-        """Write the step file, point latest.pt at it, prune; return the step file's path."""
+    def save(self, step: int, payload: dict[str, Any], *, final: bool = False) -> Path:
+        """Write the step file, point latest.pt at it (and with `final`, keep it as the final_
+        file), prune; return the step file's path."""
         self.directory.mkdir(parents=True, exist_ok=True)
         path = self.directory / f"step_{step:09d}.pt"
         save_checkpoint(path, payload)
         self._point_latest_at(path)
+        if final:
+            self.keep_final(path, step)
         self._prune()
         return path
 
+    def keep_final(self, path: Path, step: int) -> Path:
+        """`final_{step}.pt`, the same file as `path` (a hard link, else a copy); kept as it is
+        if it exists already."""
+        final = self.directory / f"final_{step:09d}.pt"
+        if not final.exists():
+            self._link(path, final)
+        return final
+
+    def finals(self) -> list[tuple[int, Path]]:
+        """(step, path) of every final file, oldest first."""
+        return self._matching(self._FINAL_RE)
+
     def steps(self) -> list[tuple[int, Path]]:
         """(step, path) of every step file, oldest first."""
+        return self._matching(self._STEP_RE)
+
+    def _matching(self, pattern: re.Pattern) -> list[tuple[int, Path]]:
         if not self.directory.is_dir():
             return []
         found = []
         for path in self.directory.iterdir():
-            match = self._STEP_RE.match(path.name)
+            match = pattern.match(path.name)
             if match:
                 found.append((int(match.group(1)), path))
         return sorted(found)
@@ -229,16 +250,19 @@ class CheckpointDir:
         return latest if latest.is_file() else None
 
     def _point_latest_at(self, path: Path) -> None:
-        latest = self.directory / self.LATEST
-        tmp = fileio.temp_path_for(latest)
+        self._link(path, self.directory / self.LATEST)
+
+    def _link(self, path: Path, target: Path) -> None:
+        """`target` becomes the same file as `path`, swapped in atomically."""
+        tmp = fileio.temp_path_for(target)
         try:
             os.link(path, tmp)
         except OSError:  # no hard links here (FAT, some network mounts): copy instead
             with open(path, "rb") as source:
-                fileio.atomic_write(latest, lambda f: shutil.copyfileobj(source, f))
+                fileio.atomic_write(target, lambda f: shutil.copyfileobj(source, f))
             return
         try:
-            os.replace(tmp, latest)
+            os.replace(tmp, target)
         except BaseException:
             tmp.unlink(missing_ok=True)
             raise

@@ -146,6 +146,8 @@ class Trainer:
             self.restore(latest)
             c = self.counters
         restored_step, restored_finished = c.step, c.finished
+        if restored_finished:  # a kill may have come between its save and its final_ link
+            self.checkpoints.keep_final(latest, restored_step)
         self.replay.load()
         # Episodes finished after the checkpoint are kept, and the step counter follows them.
         c.step = max(c.step, self.replay.num_steps * s.action_repeat)
@@ -288,7 +290,7 @@ class Trainer:
         row["final"] = 1.0
         self.logger.log(c.step, row)
         c.finished = True
-        self.save()
+        self.checkpoints.save(c.step, self.payload(), final=True)
 
     def _train_phase(self) -> tuple[int, float]:
         """One phase of updates; (how many, seconds)."""

@@ -28,9 +28,10 @@ class ChosenDecoder:
 
 
 def probe_file(checkpoint: Path) -> Path:
-    """`<stem>.probe.pt` of the step file: `latest.pt` is a hard link to one, so both share a probe."""
+    """`<stem>.probe.pt` of the step file: `latest.pt` and `final_*.pt` are hard links to one,
+    so they share its probe."""
     checkpoint = Path(checkpoint)
-    if checkpoint.name == "latest.pt":
+    if not checkpoint.name.startswith("step_"):
         for sibling in sorted(checkpoint.parent.glob("step_*.pt")):
             if os.path.samefile(sibling, checkpoint):
                 checkpoint = sibling
