@@ -255,6 +255,10 @@ def test_a_checkpoint_without_probe_gets_one_fitted_saved_and_reused(smoke_run, 
     assert "fitted earlier" in second.stderr and "fitting" not in second.stderr
     assert probe.stat().st_mtime_ns == stamp
     assert len(read_video(tmp_path / "b.mp4")) == 5
+    # The run's final_ file is the same checkpoint too: it shares the step file's probe.
+    third = invoke(*args[:1], run / "checkpoints" / "final_000000200.pt", *args[2:], "--out", tmp_path / "c.mp4")
+    assert third.exit_code == 0, third.output
+    assert "fitted earlier" in third.stderr and probe.stat().st_mtime_ns == stamp
 
 
 def test_without_ckpt_the_newest_run_under_runs_is_used(smoke_run, monkeypatch):
