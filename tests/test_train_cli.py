@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import json
+import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -65,12 +67,14 @@ def test_smoke_training_writes_the_run_directory(smoke_runs, method):
 def test_extending_a_finished_run_keeps_the_agent_it_ended_with(smoke_runs, tmp_path):
     """A larger --steps goes on from the finished checkpoint and rotates step files away
     (keep_checkpoints), but the 400-step run's final agent stays as final_000000400.pt. The
-    thread count may change on resume (another machine), other settings may not."""
-    import shutil
-
+    thread count may change on resume (another machine), other settings may not. A final_ link
+    a kill kept from being made (between the final save and the link) is made on resume."""
     run = tmp_path / "run"
     shutil.copytree(smoke_runs["dreamer"], run)
     before = load_checkpoint(run / "checkpoints" / "final_000000400.pt")
+    made = smoke_runs["dreamer"] / "checkpoints"  # the run's own files (a copy breaks hard links)
+    assert os.path.samefile(made / "final_000000400.pt", made / "step_000000400.pt")
+    (run / "checkpoints" / "final_000000400.pt").unlink()
     done = dreaming("train", "cartpole-balance", "--preset", "smoke", "--method", "dreamer",
                     "--steps", "1000", "--set", "train.keep_checkpoints=2", "--logdir", str(run))
     assert done.returncode == 2 and "keep_checkpoints" in done.stderr  # not a setting a resume changes
