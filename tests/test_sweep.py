@@ -158,7 +158,8 @@ def test_runs_go_seed_by_seed_then_task_by_task(tmp_path):
     assert [r.name for r in ablations.runs] == [
         "cup-catch/dreaming-shared/seed0", "cup-catch/dreaming-augment-none/seed0",
         "cup-catch/dreaming-shared/seed1", "cup-catch/dreaming-augment-none/seed1",
-        "cup-catch/dreaming-shared/seed2", "cup-catch/dreaming-augment-none/seed2"]
+        "cup-catch/dreaming-shared/seed2", "cup-catch/dreaming-augment-none/seed2",
+        "cup-catch/dreaming-shared/seed3", "cup-catch/dreaming-augment-none/seed3"]
 
 
 def test_unfinished_runs_are_resumed_before_new_ones_start(tmp_path):
