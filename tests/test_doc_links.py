@@ -3,6 +3,7 @@
 results pages are long and point into themselves; a renamed heading broke links silently."""
 from __future__ import annotations
 
+import functools
 import re
 from pathlib import Path
 
@@ -34,7 +35,8 @@ def github_slug(title: str) -> str:
     return text.replace(" ", "-")
 
 
-def anchors(page: Path) -> set[str]:
+@functools.cache
+def anchors(page: Path) -> frozenset[str]:
     """The anchors of a page's headings; a repeated heading gets -1, -2, ... as on GitHub."""
     seen: dict[str, int] = {}
     out = set()
@@ -46,7 +48,7 @@ def anchors(page: Path) -> set[str]:
         count = seen.get(slug, 0)
         out.add(slug if count == 0 else f"{slug}-{count}")
         seen[slug] = count + 1
-    return out
+    return frozenset(out)
 
 
 def _shown(path: Path) -> Path:
