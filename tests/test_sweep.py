@@ -172,13 +172,13 @@ def test_unfinished_runs_are_resumed_before_new_ones_start(tmp_path):
 
 def test_only_selects_runs_by_name_and_a_pattern_matching_nothing_is_an_error(tmp_path):
     sweep = load_sweep(REPO / "sweeps" / "cpu-compare.toml", tmp_path)
-    assert len(sweep.runs) == 18
+    assert len(sweep.runs) == 24
     ur5 = sweep.select(["ur5-reach/*"])
-    assert len(ur5.runs) == 9 and {r.task for r in ur5.runs} == {"ur5-reach"}
+    assert len(ur5.runs) == 12 and {r.task for r in ur5.runs} == {"ur5-reach"}
     picked = sweep.select(["*/dreamer/seed1", "cup-catch/dreaming/*"])
     assert sorted(r.name for r in picked.runs) == [
         "cup-catch/dreamer/seed1", "cup-catch/dreaming/seed0", "cup-catch/dreaming/seed1",
-        "cup-catch/dreaming/seed2", "ur5-reach/dreamer/seed1"]
+        "cup-catch/dreaming/seed2", "cup-catch/dreaming/seed3", "ur5-reach/dreamer/seed1"]
     with pytest.raises(UserError, match="matches no run"):
         sweep.select(["ur5/*"])
     grid = write(tmp_path, TINY.format(methods='["dreaming", "dreamer"]'))
