@@ -85,7 +85,7 @@ def update_variants(methods: list[str]) -> list[tuple[str, list[str]]]:
     return variants
 
 
-def updates(*, device: str, tiny: bool, methods: list[str], repeats: int, timeout: float) -> list[dict]:
+def updates(*, device: str, tiny: bool, methods: list[str], repeats: int, threads: int, timeout: float) -> list[dict]:
     size = ["--batch", "50", "--length", "50"]
     if tiny:  # the smoke preset's own batch, so the compile stage's graphs are the suite's
         smoke = build_config("smoke", {}).train
@@ -93,7 +93,7 @@ def updates(*, device: str, tiny: bool, methods: list[str], repeats: int, timeou
     records = []
     for name, flags in update_variants(methods):
         cmd = [sys.executable, "-m", "benchmarks.update_speed", *flags, *size, "--device", device,
-               "--repeats", str(repeats), "--threads", str(os.cpu_count() or 1)]
+               "--repeats", str(repeats), "--threads", str(threads)]
         code, out, seconds = run(cmd, timeout=timeout)
         figures = {}
         if code == 0:
@@ -137,6 +137,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--repeats", type=int, default=None, help="timed updates per variant (10; tiny 2)")
     parser.add_argument("--skip", nargs="*", default=[], choices=["smi", "tests", "update", "e2e"])
     parser.add_argument("--timeout", type=float, default=600.0, help="seconds per stage's subprocess")
+    parser.add_argument("--threads", type=int, default=os.cpu_count() or 1,
+                        help="torch threads of the update stages (all the CPUs). Inductor's CPU kernels "
+                             "differ by thread count, so the dry run in the suite, one thread per process, "
+                             "passes 1 to reuse the compile test's kernels from inductor's cache")
     parser.add_argument("--out", type=Path, default=Path("gpu_check.json"))
     return parser.parse_args(argv)
 
@@ -149,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     envs = args.envs or ([1, 2] if args.tiny else [1, 4])
     repeats = args.repeats or (2 if args.tiny else 10)
     console = Console(width=160)
-    result = {"device": args.device, "tiny": args.tiny, "machine": machine.describe(threads=os.cpu_count() or 1),
+    result = {"device": args.device, "tiny": args.tiny, "machine": machine.describe(threads=args.threads),
               "stages": []}
     console.print(machine.header(result["machine"]), highlight=False)
 
@@ -165,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         add(cuda_tests(timeout=args.timeout))
     if "update" not in args.skip:
         add(*updates(device=args.device, tiny=args.tiny, methods=args.methods, repeats=repeats,
-                     timeout=args.timeout))
+                     threads=args.threads, timeout=args.timeout))
     if "e2e" not in args.skip:
         for n in envs:
             add(end_to_end(device=args.device, tiny=args.tiny, steps=steps, envs=n, timeout=args.timeout,

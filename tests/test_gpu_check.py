@@ -12,8 +12,11 @@ ROOT = Path(__file__).parents[1]
 
 
 def test_the_kit_runs_every_stage_on_the_cpu_at_tiny_sizes(tmp_path):
+    """One thread, as every process of the suite: the compile stage then finds the compile test's
+    kernels in inductor's cache (at two threads it built its own: 54 s of this test's 100 s on a
+    slow 2-core EPYC)."""
     out = tmp_path / "gpu_check.json"
-    done = subprocess.run([sys.executable, "-m", "benchmarks.gpu_check", "--device", "cpu", "--tiny",
+    done = subprocess.run([sys.executable, "-m", "benchmarks.gpu_check", "--device", "cpu", "--tiny", "--threads", "1",
                            "--methods", "dreaming", "--envs", "2", "--out", str(out)],
                           cwd=ROOT, capture_output=True, text=True, timeout=600, check=False)
     assert done.returncode == 0, done.stdout + done.stderr
@@ -33,6 +36,7 @@ def test_the_kit_runs_every_stage_on_the_cpu_at_tiny_sizes(tmp_path):
     assert run["status"] == "ok" and run["steps"] == 400 and run["env_steps_per_s"] > 0, run
     assert run["update_s"] > 0 and run["final_eval"] is not None
     assert (run["updates"], run["episodes"]) == (6, 4)  # phases at 200, 300, 400
+    assert result["machine"]["threads"] == 1
     assert result["machine"]["cpu"]["cores"] >= 1 and result["machine"]["matmul_gflops"] > 0
     assert "goal" not in result  # the 300 env steps/s goal is for a GPU at the paper config
     assert "GPU kit" in done.stdout and f"wrote {out}" in done.stdout
