@@ -436,6 +436,12 @@ def is_device_name(name: str) -> bool:
     return name in ("auto", "cpu", "cuda") or (name.startswith("cuda:") and name[5:].isdigit())
 
 
+def check_device_name(name: str) -> None:
+    """--device is `auto`, `cpu`, `cuda` or `cuda:N` (a one-line ConfigError otherwise)."""
+    if not is_device_name(name):
+        raise ConfigError(DEVICE_HINT.format(name))
+
+
 def validate(cfg: Config) -> None:
     obj = cfg.objective
     checks = [

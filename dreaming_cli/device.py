@@ -3,16 +3,9 @@ from __future__ import annotations
 
 import torch
 
+from dreaming_cli.config import check_device_name
 from dreaming_cli.errors import UserError
 from dreaming_cli.heap import retain_freed_memory
-
-
-def check_device_name(name: str) -> None:
-    """--device is `auto`, `cpu`, `cuda` or `cuda:N` (a one-line UserError otherwise)."""
-    from dreaming_cli.config import DEVICE_HINT, is_device_name
-
-    if not is_device_name(name):
-        raise UserError(DEVICE_HINT.format(name))
 
 
 def resolve_device(name: str) -> torch.device:

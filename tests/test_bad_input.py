@@ -186,6 +186,31 @@ def test_bad_input_is_one_line_and_exit_code_2(files, case, argv, message):
         assert not Path(args[args.index("--logdir") + 1]).exists()
 
 
+# What each command's arguments alone decide, checked before torch is imported (seconds on a
+# small machine), so that a mistyped path or name answers at once.
+NO_TORCH = (
+    "import atexit, sys\n"
+    "atexit.register(lambda: print('torch imported' if 'torch' in sys.modules else 'torch not imported'))\n"
+    "from dreaming_cli.cli import main\n"
+    "main(prog_name='dreaming')\n"
+)
+
+
+@pytest.mark.parametrize("args", [
+    ["eval", "{tmp}/missing.pt"],
+    ["eval", "{tmp}"],
+    ["eval", "{tmp}/missing.pt", "--device", "gpu"],
+    ["eval", "{tmp}/missing.pt", "--json", "{tmp}/no/such/folder/scores.json"],
+    ["video", "{tmp}/missing.pt", "--out", "{tmp}/no/such/folder/a.mp4"],
+    ["video", "--device", "tpu"],
+], ids=["missing checkpoint", "a folder", "unknown device", "--json folder missing", "video --out", "video --device"])
+def test_argument_errors_answer_before_torch_is_imported(args, tmp_path):
+    args = [a.format(tmp=tmp_path) for a in args]
+    done = subprocess.run([sys.executable, "-c", NO_TORCH, *args], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and done.stderr.startswith("Error: ") and len(done.stderr.splitlines()) == 1, done.stderr
+    assert done.stdout.strip() == "torch not imported"
+
+
 def test_debug_shows_the_traceback(files):
     result = dreaming("--debug", "eval", str(files["tmp"] / "nope.pt"))
     assert result.returncode == 2

@@ -1,4 +1,4 @@
-"""`dreaming eval CKPT`: score a checkpoint with the mean action over N episodes."""
+"""`dreaming eval CKPT`: score a checkpoint's policy (its evaluation action, or --action) over N episodes."""
 from __future__ import annotations
 
 import json
@@ -26,11 +26,14 @@ def eval_command(checkpoint, episodes, seed, json_path, device, action):
     if episodes <= 0:
         raise UserError(f"--episodes must be positive, got {episodes}")
     from dreaming_cli import fileio
-    from dreaming_cli.device import check_device_name
+    from dreaming_cli.config import check_device_name
+    from dreaming_cli.training.checkpoint_path import check_checkpoint_path
 
+    # Everything the arguments alone decide, before importing torch (seconds): a typo answers at once.
     check_device_name(device)
     if json_path is not None:
         fileio.check_output_file(json_path, "--json")
+    check_checkpoint_path(checkpoint)
     from dreaming_cli.envs import gl
 
     gl.select_gl_backend()

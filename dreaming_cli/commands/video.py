@@ -61,6 +61,9 @@ def video(checkpoint, episodes, size, out, seed, fps, device, openloop, context,
     and a PNG strip beside it: rows truth, prediction, error; context frames marked green.
     """
     _check(episodes, size, context, horizon, every, probe_steps, fps, openloop, fresh, episodes_from)
+    from dreaming_cli.config import check_device_name
+
+    check_device_name(device)  # this and --out before importing torch (seconds): a typo answers at once
     if out is not None:
         from dreaming_cli.video.paths import check_output
 

@@ -29,6 +29,7 @@ import torch
 import dreaming_cli
 from dreaming_cli import fileio
 from dreaming_cli.errors import CheckpointError
+from dreaming_cli.training.checkpoint_path import check_checkpoint_path
 
 FORMAT = "dreaming-checkpoint"
 FORMAT_VERSION = 1
@@ -120,12 +121,7 @@ def restore_rng_states(states: dict[str, Any], np_rng: np.random.Generator) -> N
 # --------------------------------------------------------------------------------- loading
 def load_checkpoint(path: Path) -> dict[str, Any]:
     """Read a checkpoint on the CPU; every way it can be wrong becomes a one-line CheckpointError."""
-    path = Path(path)
-    if not path.exists():
-        raise CheckpointError(f"Checkpoint not found: {path}")
-    if path.is_dir():
-        inside = path / "checkpoints" if (path / "checkpoints").is_dir() else path  # a run directory
-        raise CheckpointError(f"{path} is a directory; pass a checkpoint file such as {inside / 'latest.pt'}")
+    path = check_checkpoint_path(path)
     try:
         with open(path, "rb") as f:
             head = f.read(4)

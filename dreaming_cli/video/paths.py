@@ -5,7 +5,6 @@ from pathlib import Path
 
 from dreaming_cli import fileio
 from dreaming_cli.errors import CheckpointError, UserError
-from dreaming_cli.training.checkpoint import CheckpointDir
 from dreaming_cli.training.run_dir import RunDir
 
 DEFAULT_RUNS = Path("runs")
@@ -13,6 +12,7 @@ DEFAULT_RUNS = Path("runs")
 
 def latest_checkpoint(runs: Path = DEFAULT_RUNS) -> Path:
     """The newest checkpoint (by mtime) of any run under `runs/`: each run's `CheckpointDir.latest()`."""
+    from dreaming_cli.training.checkpoint import CheckpointDir  # torch: not for check_output's sake
     found = [c for d in runs.glob("**/checkpoints") if d.is_dir() and (c := CheckpointDir(d).latest())]
     if not found:
         raise CheckpointError(f"No checkpoint found under {runs}/ (no */checkpoints/latest.pt); pass CKPT")
@@ -21,6 +21,8 @@ def latest_checkpoint(runs: Path = DEFAULT_RUNS) -> Path:
 
 def resolve_checkpoint(path: Path | None) -> Path:
     """CKPT as given: a checkpoint file, a run directory or its checkpoints/ folder; None: the newest."""
+    from dreaming_cli.training.checkpoint import CheckpointDir
+
     if path is None:
         return latest_checkpoint()
     if path.is_dir():
