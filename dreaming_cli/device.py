@@ -15,7 +15,12 @@ def resolve_device(name: str) -> torch.device:
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise UserError(f"--device {name} was asked for but no CUDA device is available")
-    return torch.device(name)
+    device = torch.device(name)
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        count = torch.cuda.device_count()
+        raise UserError(f"--device {name} was asked for but this machine has {count} CUDA device"
+                        f"{'s' if count != 1 else ''} (cuda:0 to cuda:{count - 1})")
+    return device
 
 
 def configure_process(device: torch.device, *, threads: int, keep_freed_memory: bool) -> None:

@@ -97,3 +97,15 @@ def test_a_run_trains_on_cuda_resumes_on_the_cpu_and_back(tmp_path):
         counters = load_checkpoint(run / "checkpoints" / "latest.pt")["counters"]
         assert counters["finished"] and counters["step"] == steps
         assert f"device {device}" in done.stderr
+
+
+def test_a_cuda_index_past_the_machines_devices_is_one_line():
+    """`--device cuda:N` with N past the last GPU: a UserError naming the devices there are, before
+    anything is built (torch itself would fail later, at the first tensor moved, with a traceback)."""
+    from dreaming_cli.device import resolve_device
+    from dreaming_cli.errors import UserError
+
+    count = torch.cuda.device_count()
+    assert resolve_device(f"cuda:{count - 1}") == torch.device(f"cuda:{count - 1}")
+    with pytest.raises(UserError, match=rf"this machine has {count} CUDA device"):
+        resolve_device(f"cuda:{count}")
