@@ -1,8 +1,14 @@
-"""Suite-wide settings: one torch thread per test process (2-core machines: threads fighting
-over the cores made the math tests 8× slower), headless GL chosen as the CLI would, and the
-`cuda` mark (pyproject.toml) skipped where torch sees no CUDA device, and benchmarks/ importable
-(it is not installed: the repo root is appended, so the installed dreaming_cli still comes first;
-here once, not in each test file, so no test depends on which file its worker collected first)."""
+"""Suite-wide settings:
+- one torch thread per test process, and per process a test starts (OMP_NUM_THREADS and
+  MKL_NUM_THREADS, which the CLI's runs and the benchmarks inherit): on 2-core machines threads
+  fighting over the cores made the math tests 8× slower, and a smoke run in a subprocess beside
+  the other worker took 37 s at torch's default of two threads, 19 s at one;
+- headless GL chosen as the CLI would;
+- the `cuda` mark (pyproject.toml) skipped where torch sees no CUDA device;
+- benchmarks/ importable (it is not installed: the repo root is appended, so the installed
+  dreaming_cli still comes first; here once, not in each test file, so no test depends on which
+  file its worker collected first)."""
+import os
 import sys
 from pathlib import Path
 
@@ -16,6 +22,8 @@ sys.path.append(str(Path(__file__).resolve().parents[1]))
 
 def pytest_configure(config: pytest.Config) -> None:
     torch.set_num_threads(1)
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # what subprocesses inherit
+        os.environ[name] = "1"
     gl.select_gl_backend()
 
 
