@@ -52,8 +52,12 @@ def run(cmd: list[str], *, timeout: float) -> tuple[int | None, str, float]:
         return None, out, time.perf_counter() - started
 
 
-def stage(name: str, code: int | None, out: str, seconds: float, **figures) -> dict:
-    status = "ok" if code == 0 else ("timed out" if code is None else f"failed (exit {code})")
+def stage(name: str, code: int | str | None, out: str, seconds: float, **figures) -> dict:
+    """`code`: the exit code, None on a timeout, or why an exit 0 is a failure all the same."""
+    if isinstance(code, str):
+        status = f"failed ({code})"
+    else:
+        status = "ok" if code == 0 else ("timed out" if code is None else f"failed (exit {code})")
     record = {"stage": name, "status": status, "seconds": round(seconds, 1), **figures}
     if code != 0:
         record["output_tail"] = out[-3000:]
@@ -97,11 +101,27 @@ def updates(*, device: str, tiny: bool, methods: list[str], repeats: int, thread
         code, out, seconds = run(cmd, timeout=timeout)
         figures = {}
         if code == 0:
-            r = json.loads(out.strip().splitlines()[-1])
-            figures = {k: r[k] for k in ("update_s", "update_mean_s", "world_model_s", "behavior_s",
-                                         "batch", "length", "repeats")}
+            result = last_json_line(out)
+            if result is None:
+                code = "no JSON result"
+            else:
+                figures = {k: result[k] for k in ("update_s", "update_mean_s", "world_model_s", "behavior_s",
+                                                  "batch", "length", "repeats")}
         records.append(stage(f"update {name}", code, out, seconds, **figures))
     return records
+
+
+def last_json_line(out: str) -> dict | None:
+    """update_speed's result, its last stdout line that is a JSON object. `out` holds stderr after
+    stdout, and on a GPU inductor and torch warn there (TF32, for one): the last line of all is
+    not the result."""
+    for line in reversed(out.splitlines()):
+        if line.startswith("{"):
+            try:
+                return json.loads(line)
+            except ValueError:
+                continue
+    return None
 
 
 def end_to_end(*, device: str, tiny: bool, steps: int, envs: int, timeout: float, task: str) -> dict:

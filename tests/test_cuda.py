@@ -59,8 +59,8 @@ def test_bf16_autocast_on_cuda_stays_close_to_float32(method):
 
 
 def test_a_checkpoint_written_on_cuda_loads_on_the_cpu_and_back(tmp_path):
-    """The agent and its optimisers, saved from CUDA, restore on the CPU with equal parameters
-    and the same mean actions, and go back to CUDA from there."""
+    """The agent and its optimisers, saved from CUDA, restore on the CPU with equal parameters,
+    the same embeddings and mean actions, and go back to CUDA from there."""
     cfg, agent = cuda_agent()
     agent.update(on_cuda(smoke_batch(cfg)))
     path = tmp_path / "cuda.pt"
@@ -69,10 +69,17 @@ def test_a_checkpoint_written_on_cuda_loads_on_the_cpu_and_back(tmp_path):
     on_cpu = restore_agent(path, device=torch.device("cpu")).agent
     for (name, a), b in zip(agent.state_dict().items(), on_cpu.state_dict().values()):
         assert b.device.type == "cpu" and torch.equal(a.cpu(), b), name
-    image = np.random.default_rng(0).integers(0, 256, (2, cfg.render_size, cfg.render_size, 3), np.uint8)
-    want, _ = agent.act(image, None, explore=False)
-    got, _ = on_cpu.act(image, None, explore=False)
-    np.testing.assert_allclose(got, want, atol=1e-4)
+    # The same functions on both devices. (Not `act`: its posterior draws s_t, and the CPU's and
+    # CUDA's generators draw different noise.) cuDNN's convolutions may use TF32: 1e-2 there.
+    image = torch.as_tensor(np.random.default_rng(0).integers(0, 256, (2, cfg.render_size, cfg.render_size, 3),
+                                                              np.uint8))
+    feat = torch.randn(2, agent.world_model.rssm.feat_dim)
+    with torch.no_grad():
+        embed = agent.world_model.encoder(agent.objective.act_view(image.cuda()))
+        torch.testing.assert_close(embed.cpu(), on_cpu.world_model.encoder(on_cpu.objective.act_view(image)),
+                                   atol=1e-2, rtol=1e-2)
+        torch.testing.assert_close(agent.behavior.actor.mode(feat.cuda()).cpu(), on_cpu.behavior.actor.mode(feat),
+                                   atol=1e-4, rtol=1e-4)
     on_cpu.load_optimizer_state(load_checkpoint(path)["optimizers"])
     on_cpu.update(smoke_batch(cfg))  # it trains on the CPU from the CUDA optimiser state
     back = tmp_path / "cpu.pt"
@@ -109,3 +116,20 @@ def test_a_cuda_index_past_the_machines_devices_is_one_line():
     assert resolve_device(f"cuda:{count - 1}") == torch.device(f"cuda:{count - 1}")
     with pytest.raises(UserError, match=rf"this machine has {count} CUDA device"):
         resolve_device(f"cuda:{count}")
+
+
+def test_cuda_draws_repeat_after_a_restore(tmp_path):
+    """The CUDA generators are saved with the run's other RNGs, so a run resumed on CUDA draws the
+    posterior noise, crops and exploration the run left alone would have drawn."""
+    from dreaming_cli.training.checkpoint import restore_rng_states, rng_states
+
+    torch.cuda.manual_seed_all(5)
+    torch.randn(3, device="cuda")
+    np_rng = np.random.default_rng(0)
+    save_checkpoint(tmp_path / "rng.pt", {"rng": rng_states(np_rng)})
+    want = torch.randn(4, device="cuda")
+    torch.cuda.manual_seed_all(6)  # a resumed process seeds afresh
+    states = load_checkpoint(tmp_path / "rng.pt")["rng"]
+    assert len(states["cuda"]) == torch.cuda.device_count()
+    restore_rng_states(states, np.random.default_rng(1), cuda=True)
+    assert torch.equal(torch.randn(4, device="cuda"), want)

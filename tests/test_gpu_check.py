@@ -40,3 +40,17 @@ def test_the_kit_runs_every_stage_on_the_cpu_at_tiny_sizes(tmp_path):
     assert result["machine"]["cpu"]["cores"] >= 1 and result["machine"]["matmul_gflops"] > 0
     assert "goal" not in result  # the 300 env steps/s goal is for a GPU at the paper config
     assert "GPU kit" in done.stdout and f"wrote {out}" in done.stdout
+
+
+def test_an_update_stage_reads_its_result_past_warnings_on_stderr():
+    """On a GPU inductor warns on stderr (TF32) after update_speed's JSON line on stdout; the kit
+    joins the two, so the result is the last JSON line, not the last line."""
+    from benchmarks.gpu_check import last_json_line, stage
+
+    out = ('{"update_s": 0.5}\n'
+           "/torch/_inductor/compile_fx.py:236: UserWarning: TensorFloat32 tensor cores are available but not enabled\n"
+           "  warnings.warn(\n")
+    assert last_json_line(out) == {"update_s": 0.5}
+    assert last_json_line("Traceback ...\n{broken\n") is None
+    failed = stage("update dreaming float32", "no JSON result", "{broken\n", 1.0)
+    assert failed["status"] == "failed (no JSON result)" and failed["output_tail"] == "{broken\n"

@@ -103,19 +103,30 @@ def plain(obj: Any) -> Any:
 
 
 def rng_states(np_rng: np.random.Generator) -> dict[str, Any]:
-    """Every RNG a run draws from, as plain values: torch's, the numpy Generator's, python's."""
-    return {
+    """Every RNG a run draws from, as plain values: torch's, the numpy Generator's, python's, and
+    each CUDA device's where the run has used CUDA (its posterior noise, crops and exploration
+    draw from there)."""
+    states = {
         "torch": torch.get_rng_state(),
         "numpy": plain(np_rng.bit_generator.state),
         "python": random.getstate(),
     }
+    if torch.cuda.is_initialized():
+        states["cuda"] = torch.cuda.get_rng_state_all()
+    return states
 
 
-def restore_rng_states(states: dict[str, Any], np_rng: np.random.Generator) -> None:
-    """Inverse of `rng_states`: the next draws repeat those the saved run would have made."""
+def restore_rng_states(states: dict[str, Any], np_rng: np.random.Generator, *, cuda: bool = False) -> None:
+    """Inverse of `rng_states`: the next draws repeat those the saved run would have made. With
+    `cuda` (the run resumes on a CUDA device), the CUDA generators too, when the checkpoint has
+    them for as many devices as this machine has; a run that moves between the CPU and CUDA, or
+    to a machine with another number of GPUs, draws anew there."""
     torch.set_rng_state(states["torch"])
     np_rng.bit_generator.state = states["numpy"]
     random.setstate(states["python"])
+    saved = states.get("cuda")
+    if cuda and saved is not None and len(saved) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all(saved)
 
 
 # --------------------------------------------------------------------------------- loading

@@ -122,7 +122,7 @@ class Trainer:
         with checkpoint_matches(path, ckpt):
             self.agent.load_state_dict(ckpt["agent"])
             self.agent.load_optimizer_state(ckpt["optimizers"])
-            restore_rng_states(ckpt["rng"], self.rng)
+            restore_rng_states(ckpt["rng"], self.rng, cuda=self.agent.device.type == "cuda")
             self.counters = Counters(**ckpt["counters"])
 
     def save(self) -> Path:
