@@ -316,6 +316,20 @@ def test_gaussian_log_prob_matrix_matches_torch_normal():
     torch.testing.assert_close(got, ref)
 
 
+def test_gaussian_log_prob_matrix_is_float32_under_bf16_autocast():
+    """Its terms nearly cancel at the positives (σ ≈ 0.1: each term ~D/σ²); in bf16 the logits
+    were off by up to 89 nats there. Under autocast it computes in float32 all the same."""
+    torch.manual_seed(0)
+    mean = torch.randn(64, 230)
+    std = 0.1 + 0.02 * torch.rand(64, 230)
+    z = mean + std * torch.randn(64, 230)
+    ref = gaussian_log_prob_matrix(z.double(), mean.double(), std.double())
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        got = gaussian_log_prob_matrix(z, mean, std)
+    assert got.dtype == torch.float32
+    torch.testing.assert_close(got.double(), ref, atol=0.05, rtol=1e-4)
+
+
 def test_state_nce_constant_state_model_gives_log_bl():
     torch.manual_seed(10)
     wm = tiny_world_model()

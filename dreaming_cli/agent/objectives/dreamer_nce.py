@@ -23,11 +23,18 @@ if TYPE_CHECKING:
 
 
 def gaussian_log_prob_matrix(z: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
-    """(N, D) samples, (M, D) diagonal Gaussians -> (N, M) log densities, via three matmuls."""
-    inv_var = std.pow(-2)
-    quad = z.pow(2) @ inv_var.T - 2 * z @ (mean * inv_var).T + (mean.pow(2) * inv_var).sum(-1)
-    log_norm = std.log().sum(-1) + 0.5 * z.shape[-1] * math.log(2 * math.pi)
-    return -0.5 * quad - log_norm
+    """(N, D) samples, (M, D) diagonal Gaussians -> (N, M) log densities, via three matmuls.
+
+    Always in float32 or wider, also under bf16 autocast (`train.amp`): the three terms of
+    (z - m)² / σ² nearly cancel at the positives, each ~D/σ² (2 300 at D 230, σ 0.1), and bf16's
+    8-bit mantissa left errors of up to 89 nats in the logits there."""
+    with torch.autocast(z.device.type, enabled=False):
+        wide = torch.promote_types(z.dtype, torch.float32)
+        z, mean, std = z.to(wide), mean.to(wide), std.to(wide)
+        inv_var = std.pow(-2)
+        quad = z.pow(2) @ inv_var.T - 2 * z @ (mean * inv_var).T + (mean.pow(2) * inv_var).sum(-1)
+        log_norm = std.log().sum(-1) + 0.5 * z.shape[-1] * math.log(2 * math.pi)
+        return -0.5 * quad - log_norm
 
 
 class StateNCEObjective(Objective):
