@@ -189,8 +189,13 @@ class Actor(nn.Module):
         return mean, std
 
     def forward(self, feat: torch.Tensor) -> TransformedDistribution:
+        """Without torch.distributions' argument checks: each is a `.all()` the GPU waits on, two
+        per call (15 calls an update in imagination, one per acted step), and the std is
+        positive by construction; a NaN is caught where the losses are checked."""
         mean, std = self._params(feat)
-        return Independent(TransformedDistribution(Normal(mean, std), TanhTransform(cache_size=1)), 1)
+        normal = Normal(mean, std, validate_args=False)
+        squashed = TransformedDistribution(normal, TanhTransform(cache_size=1), validate_args=False)
+        return Independent(squashed, 1, validate_args=False)
 
     def mode(self, feat: torch.Tensor) -> torch.Tensor:
         """The deterministic action used for evaluation: tanh of the Normal's mean."""
