@@ -23,7 +23,7 @@ from dreaming_cli.errors import ConfigError
 AUGMENTS = ("crop", "none", "jitter", "crop+jitter")
 EVAL_ACTIONS = ("mean", "sample-mode")
 UPDATE_ORDERS = ("joint", "sequential")
-ABSENT_MEANS: dict[str, Any] = {"optim.update_order": "sequential"}
+ABSENT_MEANS: dict[str, Any] = {"optim.update_order": "sequential", "train.phase_after_episode": False}
 """What a key reads as in a saved config written before the key existed, where that is not
 today's default: the behaviour the run had then (a key missing from this dict reads as its
 default, which for every other added key is the old behaviour)."""
@@ -173,6 +173,12 @@ class TrainConfig:
     """Env steps between training phases."""
     train_steps: int = 100
     """Gradient updates per training phase."""
+    phase_after_episode: bool = True
+    """A phase due at an episode's last step runs once that episode is in the replay, after its
+    metrics row and any evaluation due there, as in Dreamer v1 (its updates come at the agent's
+    next call, after the episode is saved). false: before it, so that every such phase lacks the
+    newest episode and the first trains on all but one of the prefill's (the order every `cpu`
+    preset result ran with; its preset keeps it). With `envs` > 1 phases always come after."""
     pretrain: int = 0
     """Updates of the first training phase, on the prefill data, in place of `train_steps`
     (the official Dreamer v1 code's `pretrain`: every part trains, the actor included; its
@@ -287,6 +293,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "train.actor_warmup": 1000,
         "train.train_every": 500,
         "train.train_steps": 50,
+        # The loop's only order until 2026-12-23, which the preset's results ran with: a phase
+        # due at an episode's end runs before the episode is in the replay.
+        "train.phase_after_episode": False,
         "train.batch_size": 16,
         "train.seq_len": 32,
         # Episodes' first frames in a batch as often as their middle ones: with Dreamer v1's

@@ -61,7 +61,7 @@ class DotEnv(dm_env.Environment):
 
 # Episodes of 20 agent steps = 40 counted env steps; phases of 2 updates from the second episode on.
 SCHEDULE = Schedule(
-    steps=160, prefill=40, train_every=40, train_steps=2, pretrain=0, actor_warmup=0,
+    steps=160, prefill=40, train_every=40, train_steps=2, phase_after_episode=True, pretrain=0, actor_warmup=0,
     random_until_actor=False, probe_every=3, batch_size=3, seq_len=6, cover_edges=False,
     action_repeat=2, eval_every=80, eval_episodes=1, final_eval_episodes=2, checkpoint_every=40,
     time_limit=40)
@@ -100,7 +100,7 @@ def test_the_loop_trains_on_an_env_that_mujoco_never_rendered(cfg, tmp_path):
     calls: list[dict] = []
     counters, moved = run_loop(tmp_path, cfg, SCHEDULE, spy=calls)
     assert (counters.step, counters.episodes, counters.finished) == (160, 4, True)
-    assert counters.updates == len(calls) == 8 and moved  # phases at env steps 42, 80, 120, 160
+    assert counters.updates == len(calls) == 8 and moved  # phases at env steps 40, 80, 120, 160
     assert len(list((tmp_path / "episodes").glob("*.npz"))) == 4
     rows = read_metrics(tmp_path / "metrics.jsonl")
     assert [r["step"] for r in rows] == [40, 80, 120, 160, 160]
@@ -109,6 +109,27 @@ def test_the_loop_trains_on_an_env_that_mujoco_never_rendered(cfg, tmp_path):
     assert 0 < rows[-1]["eval/return"] <= DotEnv.LENGTH
     final = load_checkpoint(tmp_path / "checkpoints" / "latest.pt")
     assert final["counters"] == vars(counters) and final["config"] == to_dict(cfg)
+
+
+@pytest.mark.parametrize("after, seen", [(True, [1, 2, 3, 4]), (False, [1, 1, 2, 3])])
+def test_a_phase_due_at_an_episodes_end_trains_on_that_episode(cfg, tmp_path, monkeypatch, after, seen):
+    """`train.phase_after_episode`: the phases due at env steps 40, 80, 120 and 160, each an
+    episode's last step, run with that episode in the replay, as Dreamer v1's updates do. Off
+    (the `cpu` preset's order), each runs before its episode's file: the first waits for the
+    next episode's first step (the replay is empty at 40), and every later one lacks the newest."""
+    replay_sizes: list[int] = []
+    sample = Replay.sample
+
+    def recording(self, *args, **kwargs):
+        replay_sizes.append(self.num_episodes)
+        return sample(self, *args, **kwargs)
+
+    monkeypatch.setattr(Replay, "sample", recording)
+    counters, _ = run_loop(tmp_path, cfg, Schedule(**{**vars(SCHEDULE), "phase_after_episode": after}))
+    assert counters.updates == 8 and replay_sizes[::2] == replay_sizes[1::2] == seen  # 2 updates a phase
+    rows = read_metrics(tmp_path / "metrics.jsonl")
+    # A row is written as its episode ends: after its phase when that runs first, before it when after.
+    assert [r["train/updates"] for r in rows[:4]] == ([0, 2, 4, 6] if after else [0, 4, 6, 8])
 
 
 def test_a_resumed_run_keeps_the_probe_decoders_phase(cfg, tmp_path):

@@ -14,6 +14,7 @@ class Schedule:
     prefill: int
     train_every: int
     train_steps: int
+    phase_after_episode: bool
     pretrain: int
     actor_warmup: int
     random_until_actor: bool
@@ -34,6 +35,7 @@ class Schedule:
         t = cfg.train
         return cls(
             steps=t.steps, prefill=t.prefill, train_every=t.train_every, train_steps=t.train_steps,
+            phase_after_episode=t.phase_after_episode,
             pretrain=t.pretrain, actor_warmup=t.actor_warmup,
             random_until_actor=t.random_until_actor, probe_every=cfg.objective.probe_every,
             batch_size=t.batch_size, seq_len=t.seq_len, cover_edges=t.cover_edges,

@@ -205,19 +205,24 @@ class Trainer:
                 return self.rng.uniform(low, -low).astype(np.float32)
             return explore(time_step, first)
 
-        def on_step(time_step, action):
-            random = c.step < s.prefill or warmup_random  # what `policy` decided on
-            c.step += s.action_repeat
-            progress.advance(c.step, random=random)
+        def train_if_due() -> None:
             if c.step >= c.next_train and self.replay.num_episodes:
                 progress.spent("update", *self._train_phase())
                 c.next_train += s.train_every
                 progress.update_info(self._info())
 
+        def on_step(time_step, action):
+            random = c.step < s.prefill or warmup_random  # what `policy` decided on
+            c.step += s.action_repeat
+            progress.advance(c.step, random=random)
+            if not (s.phase_after_episode and time_step.last()):
+                train_if_due()
+
         started = time.perf_counter()
         episode = run_episode(env, policy, on_step=on_step)
         fps = episode.length * s.action_repeat / (time.perf_counter() - started)
         self._episode_done(episode, c.step, fps, progress)
+        train_if_due()  # the phase due at the last step, with this episode in the replay
         self._checkpoint_if_due()
 
     def _round(self, envs: BatchEnv, progress: Progress) -> None:
