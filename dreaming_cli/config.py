@@ -11,6 +11,7 @@ import dataclasses
 import difflib
 import functools
 import inspect
+import math
 import sys
 import typing
 from dataclasses import dataclass, field
@@ -452,8 +453,12 @@ def check_device_name(name: str) -> None:
 
 
 def validate(cfg: Config) -> None:
-    obj = cfg.objective
-    checks = [
+    obj, b, o = cfg.objective, cfg.behavior, cfg.optim
+    floats = {f"{section.name}.{f.name}": getattr(getattr(cfg, section.name), f.name)
+              for section in dataclasses.fields(cfg) if dataclasses.is_dataclass(getattr(cfg, section.name))
+              for f in dataclasses.fields(getattr(cfg, section.name)) if f.type in (float, "float")}
+    checks = [(math.isfinite(value), f"{name} must be a finite number, got {value}") for name, value in floats.items()]
+    checks += [
         (obj.method in objectives.names(),
          f"Unknown method '{obj.method}'. Methods: {', '.join(objectives.names())}"),
         (obj.augment in AUGMENTS, f"Unknown augment '{obj.augment}'. Choices: {', '.join(AUGMENTS)}"),
@@ -498,6 +503,18 @@ def validate(cfg: Config) -> None:
              cfg.model.actor_mean_scale) > 0,
          "model.min_std, actor_init_std, actor_min_std and actor_mean_scale must be positive"),
         (cfg.train.threads >= 0, f"train.threads must be ≥ 0 (0: torch's default), got {cfg.train.threads}"),
+        (min(o.model_lr, o.actor_lr, o.value_lr, o.probe_lr, o.eps, o.grad_clip) > 0,
+         "optim.model_lr, actor_lr, value_lr, probe_lr, eps and grad_clip must be positive"),
+        (b.horizon > 0, f"behavior.horizon must be positive, got {b.horizon}"),
+        (0 < b.discount <= 1, f"behavior.discount must be in (0, 1], got {b.discount}"),
+        (0 <= b.lambda_ <= 1, f"behavior.lambda_ must be in [0, 1], got {b.lambda_}"),
+        (0 <= b.return_norm_decay < 1, f"behavior.return_norm_decay must be in [0, 1), got {b.return_norm_decay}"),
+        (b.actor_entropy >= 0, f"behavior.actor_entropy must be ≥ 0 (0: off), got {b.actor_entropy}"),
+        (cfg.train.expl_noise >= 0, f"train.expl_noise must be ≥ 0, got {cfg.train.expl_noise}"),
+        (obj.crop_pad >= 0, f"objective.crop_pad must be ≥ 0, got {obj.crop_pad}"),
+        (min(obj.free_nats, obj.kl_scale, obj.nce_scale, obj.image_scale, obj.reward_scale,
+             obj.jitter_strength) >= 0,
+         "objective.free_nats, kl_scale, nce_scale, image_scale, reward_scale and jitter_strength must be ≥ 0"),
     ]
     for ok, message in checks:
         if not ok:
@@ -526,9 +543,14 @@ def from_dict(data: dict[str, Any]) -> Config:
     def fill(obj: Any, values: dict[str, Any], prefix: str) -> None:
         for key, value in values.items():
             if isinstance(value, dict):
+                if not dataclasses.is_dataclass(getattr(obj, str(key), None)):
+                    raise _unknown_key(f"{prefix}{key}")
                 fill(getattr(obj, key), value, f"{prefix}{key}.")
             else:
                 set_value(cfg, prefix + key, value)
+
+    if not isinstance(data, dict):
+        raise ConfigError(f"A config is a mapping of sections and keys, not a {type(data).__name__}")
 
     saved = flatten(data)
     for key, value in ABSENT_MEANS.items():

@@ -7,6 +7,7 @@ never runs.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import re
 import shutil
@@ -72,14 +73,16 @@ def files(tmp_path_factory) -> dict[str, Path]:
     agent = dict(document["agent"])
     agent.pop(next(iter(agent)))
     torch.save({**document, "agent": agent}, tmp / "mismatch.pt")
+    torch.save({k: v for k, v in document.items() if k != "counters"}, tmp / "no_counters.pt")
+    torch.save({**document, "config": {**document["config"], "nosuch": {"a": 1}}}, tmp / "config_section.pt")
     (tmp / "a_file").write_text("not a folder\n")
-    for name, config in (("config_list", "[]"), ("config_prefill", None)):
+    for name, config in (("config_list", "[]"), ("config_prefill", '"abc"'), ("config_huge", "1e400")):
         folder = tmp / name
         folder.mkdir()
         (folder / "metrics.jsonl").write_bytes((run / "metrics.jsonl").read_bytes())
-        if config is None:  # a run config whose train.prefill is no number
-            config = (run / "config.json").read_text().replace('"prefill": 200', '"prefill": "abc"')
-            assert '"abc"' in config
+        if config != "[]":  # a run config whose train.prefill is no number, or too big for one
+            config = (run / "config.json").read_text().replace('"prefill": 200', f'"prefill": {config}')
+            assert '"prefill": 200' not in config
         (folder / "config.json").write_text(config)
     garbled = tmp / "metrics_garbage"
     garbled.mkdir()
@@ -161,12 +164,25 @@ CASES = [
      r"config_list/config\.json is not a dreaming run config \(TypeError: a JSON list, not an object\)$"),
     ("report of a config with a bad prefill", ["report", "{tmp}/config_prefill"],
      r"config_prefill/config\.json is not a dreaming run config \(ValueError: "),
+    ("report of a config with a prefill too big for a float", ["report", "{tmp}/config_huge"],
+     r"config_huge/config\.json is not a dreaming run config \(OverflowError: "),
     ("report of a metrics file of random bytes", ["report", "{tmp}/metrics_garbage"],
      r"None of the run directories could be read: skipped .*metrics_garbage/metrics\.jsonl holds no readable row"),
     ("sweep file of random bytes", ["sweep", "{tmp}/garbage.toml", "--dry-run"], r"garbage\.toml is not a text file"),
     ("resume over a torn config", [*TRAIN, "--logdir", "{tmp}/run_torn_config"],
      r"run_torn_config/config\.json cannot be read \(.*\), so the run there cannot be checked or resumed"),
     ("model size zero", ["train", "cup-catch", "--set", "model.cnn_depth=0"], r"model\.cnn_depth must be positive, got 0$"),
+    ("negative learning rate", ["train", "cup-catch", "--set", "optim.model_lr=-1"],
+     r"optim\.model_lr, actor_lr, value_lr, probe_lr, eps and grad_clip must be positive$"),
+    ("NaN by --set", ["train", "cup-catch", "--set", "behavior.discount=nan"],
+     r"behavior\.discount must be a finite number, got nan$"),
+    ("zero horizon", ["train", "cup-catch", "--set", "behavior.horizon=0"], r"behavior\.horizon must be positive, got 0$"),
+    ("empty --logdir", ["train", "cup-catch", "--logdir", ""], r"--logdir is empty; name the run directory"),
+    ("video --fps nan", ["video", "{ckpt}", "--fps", "nan"], r"--fps must be in \(0, 1000\], got nan$"),
+    ("checkpoint without counters", ["eval", "{tmp}/no_counters.pt", "--episodes", "1"],
+     r"no_counters\.pt \(written by dreaming .*\) does not match this version's agent .*'counters'$"),
+    ("checkpoint config with an unknown section", ["eval", "{tmp}/config_section.pt", "--episodes", "1"],
+     r"config_section\.pt \(written by .*\) does not match .*: Unknown config key 'nosuch'\."),
     ("negative threads", ["train", "cup-catch", "--set", "train.threads=-1"], r"train\.threads must be ≥ 0"),
 ]
 
@@ -261,12 +277,32 @@ def test_episode_file_holding_a_pickle_is_skipped_and_kept(files, tmp_path):
 def test_a_start_that_wrote_only_its_config_is_taken_over_by_the_next(tmp_path):
     """A run directory holding config.json and nothing else (a start that failed before its first
     episode) has nothing to resume: the next command, with another config, starts there."""
+    from dreaming_cli.config import build_config, to_dict
+
     run = tmp_path / "run"
     run.mkdir()
-    (run / "config.json").write_text('{"task": "walker-walk", "seed": 3}')
+    (run / "config.json").write_text(json.dumps(to_dict(build_config("smoke", task="walker-walk", seed=3))))
     result = dreaming(*TRAIN, "--logdir", str(run))
     assert result.returncode == 0, result.stderr
     assert '"cartpole-balance"' in (run / "config.json").read_text()
+
+
+def test_a_folder_holding_another_programs_config_json_is_not_written_over(tmp_path):
+    """A config.json that no dreaming start wrote is the user's own file: refused, kept as it was,
+    and nothing written beside it; an empty --logdir (the current folder) is refused as well."""
+    folder = tmp_path / "project"
+    folder.mkdir()
+    (folder / "config.json").write_text('{"my": "precious settings"}')
+    result = dreaming(*TRAIN, "--logdir", str(folder))
+    assert result.returncode == 2 and result.stderr.splitlines() == [
+        f"Error: {folder / 'config.json'} is not a dreaming run's config, and a run would write over it; "
+        "pass another --logdir"]
+    assert (folder / "config.json").read_text() == '{"my": "precious settings"}'
+    assert sorted(p.name for p in folder.iterdir() if not p.name.startswith(".")) == ["config.json"]
+    empty = subprocess.run([sys.executable, "-m", "dreaming_cli", *TRAIN, "--logdir", ""], cwd=folder,
+                           capture_output=True, text=True, timeout=120)
+    assert empty.returncode == 2 and "--logdir is empty" in empty.stderr and len(empty.stderr.splitlines()) == 1
+    assert (folder / "config.json").read_text() == '{"my": "precious settings"}'
 
 
 def test_a_failed_video_leaves_no_empty_videos_folder(files, tmp_path):

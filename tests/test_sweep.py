@@ -87,6 +87,7 @@ def test_ablation_grid_is_tables_two_to_four(tmp_path):
     ('tasks = ["cup-catch"]\nmethods = ["dreaming"]\nseeds = [0, 0]', "listed twice"),
     ('tasks = ["cup-catch"]\nseeds = [0]', "no runs"),
     ('tasks = ["cup-catch"]\nmethods = ["dreaming"]\nseeds = [0]\nsteps = 0', "positive"),
+    ('tasks = ["cup-catch"]\nmethods = ["dreaming"]\nseeds = [0]\ncpus_per_run = nan', "finite number"),
     ('tasks = "cup-catch"', "must be a list of str"),
     ('tasks = [', "not valid TOML"),
 ])
@@ -277,3 +278,21 @@ def test_a_run_imports_the_installed_package_not_a_dreaming_cli_folder_in_the_cu
                             text=True, timeout=300, check=False)
     assert result.returncode == 0, result.stderr
     assert "ur5-reach" in result.stdout and "connector-insert" in result.stdout
+
+
+def test_a_checkpoint_without_counters_plans_its_run_as_partial(tmp_path):
+    """The plan reads each run's latest checkpoint; one that loads but lacks what the plan reads
+    is a run to resume (`dreaming train` then says what is wrong with it), not a traceback."""
+    import torch
+
+    from dreaming_cli.sweep.launch import run_state
+
+    grid = write(tmp_path, TINY.format(methods='["dreaming"]'))
+    run = load_sweep(grid, tmp_path / "runs").runs[0]
+    (run.logdir / "checkpoints").mkdir(parents=True)
+    for counters in ({}, {"step": "x"}, None):
+        payload = {"format": "dreaming-checkpoint", "format_version": 1, "package_version": "0"}
+        if counters is not None:
+            payload["counters"] = counters
+        torch.save(payload, run.logdir / "checkpoints" / "latest.pt")
+        assert run_state(run).kind == "partial", counters

@@ -187,7 +187,7 @@ def read_run(path: Path) -> RunRecord:
         flat = flatten(config)
         task, method, seed = str(flat["task"]), str(flat["objective.method"]), int(flat["seed"])
         prefill = int(flat.get("train.prefill", 0))
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, OverflowError) as exc:
         raise UserError(f"{run.config} is not a dreaming run config ({type(exc).__name__}: {exc})") from None
     if method not in objectives.names():
         raise UserError(f"{run.config}: unknown method {method!r}")

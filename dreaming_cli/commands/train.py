@@ -50,6 +50,22 @@ def _saved_config(run: RunDir) -> dict:
     return saved
 
 
+def _logdir(value: str | None) -> Path | None:
+    """--logdir as a Path; an empty one (which a Path reads as the current folder) is refused."""
+    if value is None:
+        return None
+    if not value.strip():
+        raise ConfigError("--logdir is empty; name the run directory (default runs/TASK/METHOD/seedS)")
+    return Path(value)
+
+
+def _is_run_config(saved: dict) -> bool:
+    """What `dreaming train` writes first: a start that failed before its first episode leaves it
+    alone, and the next start may take its place; any other config.json is someone else's."""
+    objective = saved.get("objective")
+    return "task" in saved and isinstance(objective, dict) and "method" in objective
+
+
 @click.command()
 @click.argument("task")
 @click.option("--method", type=click.Choice(objectives.names()), default=None, help=f"Representation objective (default: {objectives.DEFAULT}).")
@@ -61,7 +77,8 @@ def _saved_config(run: RunDir) -> dict:
 @click.option("--contrast-dynamics", type=click.Choice(["linear", "shared"]), default=None, help="Ablation: dynamics inside J_NCE_k.")
 @click.option("--augment", type=click.Choice(["crop", "none", "jitter", "crop+jitter"]), default=None, help="Ablation: image augmentation.")
 @click.option("--overshoot", type=int, default=None, help="Ablation: overshooting distance K.")
-@click.option("--logdir", type=click.Path(path_type=Path), default=None, help="Run directory (default runs/TASK/METHOD/seedS).")
+@click.option("--logdir", type=click.Path(), default=None, callback=lambda ctx, param, value: _logdir(value),
+              help="Run directory (default runs/TASK/METHOD/seedS).")
 @click.option("--device", default=None, help="cuda, cuda:N, cpu or auto (default: CUDA when present).")
 def train(task, method, steps, seed, preset, overrides, contrast_dynamics, augment, overshoot, logdir, device):
     """Train an agent on TASK (see `dreaming tasks list`)."""
@@ -81,6 +98,9 @@ def train(task, method, steps, seed, preset, overrides, contrast_dynamics, augme
     from dreaming_cli.device import resolve_device
 
     resolve_device(cfg.device)
+    if run.config.exists() and not run.has_progress() and not _is_run_config(_saved_config(run)):
+        raise ConfigError(f"{run.config} is not a dreaming run's config, and a run would write over it; "
+                          "pass another --logdir")
     fileio.check_writable(run.root)
     with fileio.exclusive_lock(run.lock, f"Run directory {run.root}"):
         if run.config.exists() and run.has_progress():

@@ -10,6 +10,9 @@ import click
 from dreaming_cli.commands import SEED
 from dreaming_cli.errors import UserError
 
+MAX_FPS = 1000.0
+"""An mp4's frame rate above this is a typo (and NaN or inf a crash in the writer, after rendering)."""
+
 OPENLOOP_ONLY = ("context", "horizon", "fresh", "episodes_from", "every", "sample", "probe_steps")
 
 
@@ -25,8 +28,8 @@ def _check(episodes: int, size: int, context: int, horizon: int, every: int, pro
                              ("--horizon", horizon, 1), ("--every", every, 1), ("--probe-steps", probe_steps, 1)):
         if value < low:
             raise UserError(f"{name} must be at least {low}, got {value}")
-    if fps is not None and fps <= 0:
-        raise UserError(f"--fps must be positive, got {fps}")
+    if fps is not None and not 0 < fps <= MAX_FPS:
+        raise UserError(f"--fps must be in (0, {MAX_FPS:g}], got {fps}")
     if fresh and episodes_from is not None:
         raise UserError("--fresh and --episodes-from both choose the episodes: pass one")
 

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 import fnmatch
+import math
 import re
 import sys
 from pathlib import Path
@@ -212,8 +213,8 @@ def _number(data: dict, key: str, where: str, default: float | None) -> float | 
     value = data.get(key, default)
     if value is None:
         return None
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
-        raise UserError(f"{where}: '{key}' must be a number ≥ 0, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < math.inf:
+        raise UserError(f"{where}: '{key}' must be a finite number ≥ 0, got {value!r}")
     return value
 
 

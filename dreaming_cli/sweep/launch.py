@@ -60,10 +60,10 @@ def run_state(spec: RunSpec) -> RunState:
         return RunState("partial", episodes=episodes) if episodes else RunState("new")
     try:
         counters = load_checkpoint(latest)["counters"]
-    except CheckpointError:  # `dreaming train` reports it in the run's log
-        return RunState("partial")
-    step = int(counters.get("step", 0))
-    done = bool(counters.get("finished")) and step >= spec.steps
+        step = int(counters.get("step", 0))
+        done = bool(counters.get("finished")) and step >= spec.steps
+    except (CheckpointError, KeyError, TypeError, ValueError, AttributeError):
+        return RunState("partial")  # `dreaming train` says what is wrong with it, in the run's log
     return RunState("finished" if done else "partial", step)
 
 

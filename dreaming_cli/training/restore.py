@@ -26,6 +26,9 @@ class Restored:
 def restore_agent(path: Path, *, device: torch.device) -> Restored:
     ckpt = load_checkpoint(path)
     with checkpoint_matches(path, ckpt):
+        step = ckpt["counters"]["step"]  # eval and video report it: checked before any episode
+        if not isinstance(step, int) or isinstance(step, bool) or step < 0:
+            raise ValueError(f"its counters' step is {step!r}, not a count of env steps")
         cfg = from_dict(ckpt["config"])
         agent = build_agent(cfg, action_dim=int(ckpt["action_dim"]), device=device)
         agent.load_state_dict(ckpt["agent"])
