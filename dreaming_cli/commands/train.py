@@ -50,7 +50,7 @@ def _saved_config(run: RunDir) -> dict:
     return saved
 
 
-def _logdir(value: str | None) -> Path | None:
+def _logdir(ctx: click.Context, param: click.Parameter, value: str | None) -> Path | None:
     """--logdir as a Path; an empty one (which a Path reads as the current folder) is refused."""
     if value is None:
         return None
@@ -77,7 +77,7 @@ def _is_run_config(saved: dict) -> bool:
 @click.option("--contrast-dynamics", type=click.Choice(["linear", "shared"]), default=None, help="Ablation: dynamics inside J_NCE_k.")
 @click.option("--augment", type=click.Choice(["crop", "none", "jitter", "crop+jitter"]), default=None, help="Ablation: image augmentation.")
 @click.option("--overshoot", type=int, default=None, help="Ablation: overshooting distance K.")
-@click.option("--logdir", type=click.Path(), default=None, callback=lambda ctx, param, value: _logdir(value),
+@click.option("--logdir", type=click.Path(), default=None, callback=_logdir,
               help="Run directory (default runs/TASK/METHOD/seedS).")
 @click.option("--device", default=None, help="cuda, cuda:N, cpu or auto (default: CUDA when present).")
 def train(task, method, steps, seed, preset, overrides, contrast_dynamics, augment, overshoot, logdir, device):

@@ -205,24 +205,18 @@ class Trainer:
                 return self.rng.uniform(low, -low).astype(np.float32)
             return explore(time_step, first)
 
-        def train_if_due() -> None:
-            if c.step >= c.next_train and self.replay.num_episodes:
-                progress.spent("update", *self._train_phase())
-                c.next_train += s.train_every
-                progress.update_info(self._info())
-
         def on_step(time_step, action):
             random = c.step < s.prefill or warmup_random  # what `policy` decided on
             c.step += s.action_repeat
             progress.advance(c.step, random=random)
             if not (s.phase_after_episode and time_step.last()):
-                train_if_due()
+                self._train_due(progress, all_due=False)
 
         started = time.perf_counter()
         episode = run_episode(env, policy, on_step=on_step)
         fps = episode.length * s.action_repeat / (time.perf_counter() - started)
         self._episode_done(episode, c.step, fps, progress)
-        train_if_due()  # the phase due at the last step, with this episode in the replay
+        self._train_due(progress, all_due=False)  # one due at the last step, with this episode in the replay
         self._checkpoint_if_due()
 
     def _round(self, envs: BatchEnv, progress: Progress) -> None:
@@ -253,13 +247,22 @@ class Trainer:
             for episode in ended:
                 ended_steps += episode.length * s.action_repeat
                 self._episode_done(episode, ended_steps, fps, progress)
-            while c.step >= c.next_train and self.replay.num_episodes:
-                progress.spent("update", *self._train_phase())
-                c.next_train += s.train_every
-                progress.update_info(self._info())
+            self._train_due(progress, all_due=True)
 
         run_round(envs, count, policy, on_step=on_step)
         self._checkpoint_if_due()
+
+    def _train_due(self, progress: Progress, *, all_due: bool) -> None:
+        """The training phase due at the step counter, or with `all_due` every one due. One env
+        runs one per env step, so that a resumed run whose counter is past several phases
+        catches up one per step as the `cpu` preset's runs did; a batched step may pass several."""
+        c = self.counters
+        while c.step >= c.next_train and self.replay.num_episodes:
+            progress.spent("update", *self._train_phase())
+            c.next_train += self.schedule.train_every
+            progress.update_info(self._info())
+            if not all_due:
+                return
 
     def _episode_done(self, episode: EpisodeBuilder, step: int, fps: float, progress: Progress) -> None:
         """An episode ended, at `step` env steps of ended episodes: its metrics row (with an
