@@ -57,6 +57,16 @@ def test_welch_needs_two_seeds_a_side():
     assert all(math.isnan(x) for x in comparing.welch(np.array([1.0]), np.array([1.0, 2.0])))
 
 
+def test_holm_adjusts_by_rank_and_stays_monotone():
+    # m = 4 tests (nan is none): sorted 0.01, 0.02, 0.03, 0.04 times 4, 3, 2, 1 -> 0.04, 0.06,
+    # 0.06 (never below the one before), 0.06
+    got = comparing.holm([0.03, 0.01, math.nan, 0.04, 0.02])
+    assert math.isnan(got[2])
+    assert got[:2] + got[3:] == pytest.approx([0.06, 0.04, 0.06, 0.06])
+    assert comparing.holm([0.5, 0.9]) == [1.0, 1.0]  # capped at 1
+    assert comparing.holm([0.2]) == [0.2] and comparing.holm([]) == []
+
+
 def test_bootstrap_interval_holds_the_difference_and_shrinks_with_no_spread():
     a, b = [[10.0, 12.0], [14.0, 16.0]], [[1.0, 3.0], [2.0, 4.0]]
     low, high = comparing.bootstrap_ci(a, b, samples=4000)
@@ -75,6 +85,7 @@ def test_compare_against_dreaming_per_task(runs):
     assert only.delta == pytest.approx(dreamer.mean() - dreaming.mean())
     assert only.seeds == (3, 3)
     assert only.ci[1] < 0 and only.p < 0.05 and only.verdict == "behind"
+    assert only.p_holm == pytest.approx(only.p)  # one test: nothing to adjust for
 
 
 def test_two_seeds_are_reported_but_not_judged(tmp_path):

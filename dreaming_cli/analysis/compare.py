@@ -8,6 +8,9 @@ below never treat them as such:
   then episodes within each resampled seed (a hierarchical bootstrap), seeded, so a report is
   reproducible.
 With fewer than `MIN_SEEDS` seeds on either side the verdict says so, whatever the numbers.
+A report makes several comparisons at once, so it also gives each p adjusted for all of them
+(Holm's step-down, which bounds the chance of any false "ahead"/"behind" among them at the
+level); the verdict reads the unadjusted p, one comparison on its own.
 """
 from __future__ import annotations
 
@@ -37,6 +40,8 @@ class Comparison:
     df: float
     p: float
     seeds: tuple[int, int]
+    p_holm: float = math.nan
+    """`p` adjusted for every comparison of the same report (`holm`)."""
 
     @property
     def verdict(self) -> str:
@@ -66,6 +71,18 @@ def welch(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
     from scipy import stats  # a dependency of dm_control; imported only here
 
     return float(t), float(df), float(2 * stats.t.sf(abs(t), df))
+
+
+def holm(ps: Sequence[float]) -> list[float]:
+    """Holm–Bonferroni adjusted p values, in the order given; nan (no test) stays nan and is not
+    counted among the m tests."""
+    finite = sorted((p, i) for i, p in enumerate(ps) if not math.isnan(p))
+    adjusted = [math.nan] * len(ps)
+    running = 0.0
+    for rank, (p, i) in enumerate(finite):
+        running = max(running, min(1.0, (len(finite) - rank) * p))
+        adjusted[i] = running
+    return adjusted
 
 
 def bootstrap_ci(
@@ -108,7 +125,8 @@ def compare(table: Table, reference: Column | None = None) -> list[Comparison]:
             ci = bootstrap_ci([r.returns for r in cell.runs], [r.returns for r in ref.runs])
             out.append(Comparison(task, column, reference, float(a.mean() - b.mean()), ci, t, df, p,
                                   (len(a), len(b))))
-    return out
+    adjusted = holm([c.p for c in out])
+    return [dataclasses.replace(c, p_holm=q) for c, q in zip(out, adjusted)]
 
 
 def to_markdown(comparisons: Sequence[Comparison], decimals: int = 0) -> str:
@@ -118,14 +136,16 @@ def to_markdown(comparisons: Sequence[Comparison], decimals: int = 0) -> str:
         "Each column against the reference, per task: Δ = difference of the means of per-seed "
         "scores (a seed's score: the mean of its evaluation episodes); 95% interval from a "
         f"hierarchical bootstrap (seeds, then episodes; {BOOTSTRAP_SAMPLES} samples); Welch's t "
-        "over seeds, two-sided p.", "",
-        "| Task | Column | vs | Δ | 95% CI | Welch t (df) | p | verdict |",
-        "|:--|:--|:--|--:|--:|--:|--:|:--|",
+        "over seeds, two-sided p; p Holm: the same p adjusted for all "
+        f"{sum(not math.isnan(c.p) for c in comparisons)} tests of this table (Holm–Bonferroni). "
+        "The verdict reads p, each comparison on its own.", "",
+        "| Task | Column | vs | Δ | 95% CI | Welch t (df) | p | p Holm | verdict |",
+        "|:--|:--|:--|--:|--:|--:|--:|--:|:--|",
     ]
     f = f".{decimals}f"
     for c in comparisons:
         welch_text = "—" if math.isnan(c.t) else f"{c.t:.2f} ({c.df:.1f})"
-        p_text = "—" if math.isnan(c.p) else f"{c.p:.3f}"
+        p_text, holm_text = ("—" if math.isnan(x) else f"{x:.3f}" for x in (c.p, c.p_holm))
         lines.append(f"| {c.task} | {c.column.label} | {c.reference.label} | {c.delta:+{f}} | "
-                     f"[{c.ci[0]:{f}}, {c.ci[1]:{f}}] | {welch_text} | {p_text} | {c.verdict} |")
+                     f"[{c.ci[0]:{f}}, {c.ci[1]:{f}}] | {welch_text} | {p_text} | {holm_text} | {c.verdict} |")
     return "\n".join(lines) + "\n"
