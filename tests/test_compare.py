@@ -57,6 +57,14 @@ def test_welch_needs_two_seeds_a_side():
     assert all(math.isnan(x) for x in comparing.welch(np.array([1.0]), np.array([1.0, 2.0])))
 
 
+def test_improvement_probability_counts_seed_pairs():
+    a, b = np.array([3.0, 5.0, 7.0]), np.array([4.0, 5.0])
+    # pairs a > b: (5,4), (7,4), (7,5); one tie (5,5) counts half: 3.5 of 6
+    assert comparing.improvement_probability(a, b) == pytest.approx(3.5 / 6)
+    assert comparing.improvement_probability(b, a) == pytest.approx(1 - 3.5 / 6)
+    assert comparing.improvement_probability(np.array([1.0]), np.array([2.0, 3.0])) == 0.0
+
+
 def test_holm_adjusts_by_rank_and_stays_monotone():
     # m = 4 tests (nan is none): sorted 0.01, 0.02, 0.03, 0.04 times 4, 3, 2, 1 -> 0.04, 0.06,
     # 0.06 (never below the one before), 0.06
@@ -86,6 +94,7 @@ def test_compare_against_dreaming_per_task(runs):
     assert only.seeds == (3, 3)
     assert only.ci[1] < 0 and only.p < 0.05 and only.verdict == "behind"
     assert only.p_holm == pytest.approx(only.p)  # one test: nothing to adjust for
+    assert only.improvement == 0.0  # every dreamer seed below every dreaming seed
 
 
 def test_two_seeds_are_reported_but_not_judged(tmp_path):

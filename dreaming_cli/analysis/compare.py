@@ -42,6 +42,8 @@ class Comparison:
     seeds: tuple[int, int]
     p_holm: float = math.nan
     """`p` adjusted for every comparison of the same report (`holm`)."""
+    improvement: float = math.nan
+    """P(a seed of the column scores above a seed of the reference), `improvement_probability`."""
 
     @property
     def verdict(self) -> str:
@@ -71,6 +73,16 @@ def welch(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
     from scipy import stats  # a dependency of dm_control; imported only here
 
     return float(t), float(df), float(2 * stats.t.sf(abs(t), df))
+
+
+def improvement_probability(a: np.ndarray, b: np.ndarray) -> float:
+    """Share of (seed of a, seed of b) pairs where a's seed scores higher, ties counting half:
+    the Mann–Whitney U over |a|·|b| (rliable's "probability of improvement"). 0 or 1 when every
+    run of one side is above every run of the other."""
+    if not len(a) or not len(b):
+        return math.nan
+    wins = (a[:, None] > b[None, :]).sum() + 0.5 * (a[:, None] == b[None, :]).sum()
+    return float(wins / (len(a) * len(b)))
 
 
 def holm(ps: Sequence[float]) -> list[float]:
@@ -124,7 +136,7 @@ def compare(table: Table, reference: Column | None = None) -> list[Comparison]:
             t, df, p = welch(a, b)
             ci = bootstrap_ci([r.returns for r in cell.runs], [r.returns for r in ref.runs])
             out.append(Comparison(task, column, reference, float(a.mean() - b.mean()), ci, t, df, p,
-                                  (len(a), len(b))))
+                                  (len(a), len(b)), improvement=improvement_probability(a, b)))
     adjusted = holm([c.p for c in out])
     return [dataclasses.replace(c, p_holm=q) for c, q in zip(out, adjusted)]
 
@@ -138,14 +150,16 @@ def to_markdown(comparisons: Sequence[Comparison], decimals: int = 0) -> str:
         f"hierarchical bootstrap (seeds, then episodes; {BOOTSTRAP_SAMPLES} samples); Welch's t "
         "over seeds, two-sided p; p Holm: the same p adjusted for all "
         f"{sum(not math.isnan(c.p) for c in comparisons)} tests of this table (Holm–Bonferroni). "
-        "The verdict reads p, each comparison on its own.", "",
-        "| Task | Column | vs | Δ | 95% CI | Welch t (df) | p | p Holm | verdict |",
-        "|:--|:--|:--|--:|--:|--:|--:|--:|:--|",
+        "The verdict reads p, each comparison on its own. P(>): the share of (column seed, "
+        "reference seed) pairs in which the column's seed scores higher (ties half).", "",
+        "| Task | Column | vs | Δ | 95% CI | Welch t (df) | p | p Holm | P(>) | verdict |",
+        "|:--|:--|:--|--:|--:|--:|--:|--:|--:|:--|",
     ]
     f = f".{decimals}f"
     for c in comparisons:
         welch_text = "—" if math.isnan(c.t) else f"{c.t:.2f} ({c.df:.1f})"
         p_text, holm_text = ("—" if math.isnan(x) else f"{x:.3f}" for x in (c.p, c.p_holm))
         lines.append(f"| {c.task} | {c.column.label} | {c.reference.label} | {c.delta:+{f}} | "
-                     f"[{c.ci[0]:{f}}, {c.ci[1]:{f}}] | {welch_text} | {p_text} | {holm_text} | {c.verdict} |")
+                     f"[{c.ci[0]:{f}}, {c.ci[1]:{f}}] | {welch_text} | {p_text} | {holm_text} | "
+                     f"{c.improvement:.2f} | {c.verdict} |")
     return "\n".join(lines) + "\n"
