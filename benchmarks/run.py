@@ -29,10 +29,10 @@ from dreaming_cli.agent.objectives import registry as objectives
 
 def run_update(method: str, *, batch: int, length: int, repeats: int, device: str, threads: int,
                probe: bool = False, amp: bool = False, retain: bool = True, flops: bool = True,
-               overrides: tuple[str, ...] = ()) -> dict:
+               overrides: tuple[str, ...] = (), warmup: int = 2) -> dict:
     cmd = [sys.executable, "-m", "benchmarks.update_speed", "--method", method, "--batch", str(batch),
-           "--length", str(length), "--repeats", str(repeats), "--device", device,
-           "--threads", str(threads)]
+           "--length", str(length), "--repeats", str(repeats), "--warmup", str(warmup),
+           "--device", device, "--threads", str(threads)]
     cmd += [flag for flag, on in (("--probe", probe), ("--amp", amp), ("--no-retain", not retain),
                                   ("--flops", flops)) if on]
     cmd += [arg for item in overrides for arg in ("--set", item)]
@@ -56,6 +56,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--warmup", type=int, default=2,
+                        help="our untimed updates before the timed ones (the peer's update.py always "
+                             "runs 2): more where the retained heap is still growing, docs/performance.md")
     parser.add_argument("--quick", action="store_true", help="3 repeats, batch 16 only, 100 env steps")
     parser.add_argument("--methods", nargs="*", default=None, choices=objectives.names(),
                         help="our methods to time (default: all)")
@@ -116,7 +119,7 @@ def updates(args, console: Console, results: dict, repeats: int) -> None:
             for variant in variants if turn == 0 else [v for v in variants if v["plain"]]:
                 variant = {k: v for k, v in variant.items() if k != "plain"}
                 r = run_update(**variant, batch=batch, length=length, repeats=repeats, device=args.device,
-                               threads=args.threads, flops=turn == 0)
+                               threads=args.threads, flops=turn == 0, warmup=args.warmup)
                 results["update"].append({**r, "turn": turn})
                 console.print(f"  measured {label(r)} {batch}×{length}: {r['update_s']:.2f} s", highlight=False)
     console.print(update_table(results["update"], args, repeats))

@@ -90,7 +90,7 @@ def time_update(
     return {
         "method": method, "preset": preset, "batch": batch, "length": length, "device": device,
         "probe": probe, "amp": amp, "retain_freed_memory": retain, "overrides": overrides or {},
-        "repeats": repeats, "update_s": total, "update_mean_s": statistics.mean(totals),
+        "repeats": repeats, "warmup": warmup, "update_s": total, "update_mean_s": statistics.mean(totals),
         "update_min_s": min(totals),
         "world_model_s": model,
         "behavior_s": total - model, "peak_rss_gb": peak_rss_gb(),
@@ -137,6 +137,9 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=50)
     parser.add_argument("--length", type=int, default=50)
     parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--warmup", type=int, default=2,
+                        help="untimed updates first (the retained heap grows over the first ~20 on CPU: "
+                             "docs/performance.md)")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--probe", action="store_true")
@@ -150,7 +153,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     overrides = parse_overrides(args.set)
     result = time_update(args.method, preset=args.preset, batch=args.batch, length=args.length,
-                         repeats=args.repeats, device=args.device, probe=args.probe,
+                         repeats=args.repeats, warmup=args.warmup, device=args.device, probe=args.probe,
                          amp=args.amp, retain=not args.no_retain, overrides=overrides)
     if args.flops:
         flops = update_flops(args.method, preset=args.preset, batch=args.batch,
