@@ -67,7 +67,7 @@ def test_improvement_probability_counts_seed_pairs():
 
 def test_holm_adjusts_by_rank_and_stays_monotone():
     # m = 4 tests (nan is none): sorted 0.01, 0.02, 0.03, 0.04 times 4, 3, 2, 1 -> 0.04, 0.06,
-    # 0.06 (never below the one before), 0.06
+    # 0.06, and 0.04 raised to 0.06 (an adjusted p is never below the one ranked before it)
     got = comparing.holm([0.03, 0.01, math.nan, 0.04, 0.02])
     assert math.isnan(got[2])
     assert got[:2] + got[3:] == pytest.approx([0.06, 0.04, 0.06, 0.06])
