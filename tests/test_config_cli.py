@@ -63,3 +63,14 @@ def test_train_help_points_to_config_show():
     result = _invoke("train", "--help")
     assert result.exit_code == 0
     assert "dreaming config show" in " ".join(result.stdout.split())
+
+
+def test_every_preset_builds_and_changes_only_the_keys_it_names():
+    from dreaming_cli.presets import PRESETS
+
+    defaults = flatten(to_dict(Config()))
+    for name, values in PRESETS.items():
+        built = flatten(to_dict(build_config(name)))
+        changed = {key for key in defaults if built[key] != defaults[key]}
+        assert changed <= set(values), (name, changed - set(values))
+        assert all(built[key] == value for key, value in values.items()), name

@@ -5,7 +5,8 @@ import json
 
 import click
 
-from dreaming_cli.config import PRESETS, build_config, describe_fields, parse_overrides
+from dreaming_cli.config import build_config, describe_fields, parse_overrides
+from dreaming_cli.presets import PRESETS
 
 
 @click.group("config")

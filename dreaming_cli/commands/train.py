@@ -14,9 +14,10 @@ import click
 from dreaming_cli.agent.objectives import registry as objectives
 from dreaming_cli.commands import SEED
 from dreaming_cli.config import (
-    ABSENT_MEANS, PRESETS, Config, build_config, flatten, from_dict, parse_overrides, to_dict,
+    ABSENT_MEANS, Config, build_config, flatten, from_dict, parse_overrides, to_dict,
 )
 from dreaming_cli.errors import ConfigError, UserError
+from dreaming_cli.presets import PRESETS
 from dreaming_cli.training.run_dir import RunDir, default_run_dir
 
 if TYPE_CHECKING:

@@ -42,8 +42,9 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from dreaming_cli.agent.objectives import registry as objectives
-from dreaming_cli.config import PRESETS, build_config
+from dreaming_cli.config import build_config
 from dreaming_cli.errors import ConfigError, UserError
+from dreaming_cli.presets import PRESETS
 from dreaming_cli.training.run_dir import default_run_dir
 
 if sys.version_info >= (3, 11):
