@@ -149,15 +149,16 @@ def make(random=None, environment_kwargs=None) -> control.Environment:
         control_timestep=CONTROL_TIMESTEP, **(environment_kwargs or {}))
 
 
-def oracle_policy(physics: Physics) -> np.ndarray:
+def oracle_policy(physics: Physics, action_repeat: int = 1) -> np.ndarray:
     """Scripted expert from the true state: align above the hole, then descend into it.
 
     It steers the servo target (not the measured position) so that the force-limited servo is
     never wound up against the rim: xy to the hole's axis; z down to the floor once aligned to a
-    fifth of the clearance, otherwise to 1 mm above the rim.
+    fifth of the clearance, otherwise to 1 mm above the rim. With `action_repeat` R its action
+    is held for R env steps, so it moves the target by up to R steps' worth, landing on the goal.
     """
     hole, target = physics.hole(), physics.servo_targets()
     aligned = physics.misalignment() < CLEARANCE / 5
     goal_z = hole[2] - 0.0005 if aligned else RIM_HEIGHT + 0.001
     goal = np.array([hole[0], hole[1], goal_z])
-    return np.clip((goal - target) / MAX_STEP, -1.0, 1.0)
+    return np.clip((goal - target) / (MAX_STEP * action_repeat), -1.0, 1.0)

@@ -7,6 +7,7 @@ import torch
 from dm_control import suite
 
 from benchmarks.actor_only import agent_from_checkpoint
+from benchmarks.connector_play import play_episode, scripted_policy
 from benchmarks.model_ranking import copy_scene, spearman, true_return
 from benchmarks.reacher_targets import ridge_r2, target_offset
 from benchmarks.state_probe import (
@@ -188,3 +189,24 @@ def test_state_probe_pixel_control_reads_what_the_frames_show():
     assert pairs[0][0][0].shape == (40, 2 * 16 * 16 * 3) and pairs[0][0][1][0, 0] == episodes[0]["state"][1, 0]
     scores = probe(pairs, scales=1, readout=lambda x, y: fit_cnn(x, y, updates=300))[0]
     assert scores[0] > 0.8 and scores[1] > 0.5
+
+
+def test_connector_play_oracle_scaled_by_the_repeat_inserts_where_random_does_not():
+    """connector_play's ceiling: the expert told the repeat, through the run's pipeline at action
+    repeat 8, aligns and fully inserts within 400 env steps; the report reads the physics."""
+    gl.select_gl_backend()
+    from dreaming_cli.envs.from_config import env_from_config
+
+    cfg = build_config("smoke", task="connector-insert", overrides={"env.action_repeat": 8, "env.time_limit": 400})
+    env = env_from_config(cfg, seed=5)
+    oracle = play_episode(env, scripted_policy("oracle", env, 5, 8), seed=5)
+    assert oracle.min_misalignment_mm < 0.1 and oracle.final_misalignment_mm < 0.1
+    assert oracle.max_depth_mm == pytest.approx(4.0, abs=0.2)  # on the hole's floor
+    assert 0.5 < oracle.inserted_share < 1.0  # in after the descent, and from then on
+    assert oracle.socket_offset_mm == pytest.approx(float(np.linalg.norm(env.physics.hole()[:2])) * 1000)
+    env = env_from_config(cfg, seed=5)
+    random = play_episode(env, scripted_policy("random", env, 5, 8), seed=5)
+    assert random.socket_offset_mm == pytest.approx(oracle.socket_offset_mm)  # the same socket
+    assert random.inserted_share == 0.0 and random.score < oracle.score
+    # it went down beside the socket, off the hole: no insertion depth is counted there
+    assert random.min_misalignment_mm > 0.55 and np.isnan(random.max_depth_mm)
