@@ -203,10 +203,11 @@ def test_connector_play_oracle_scaled_by_the_repeat_inserts_where_random_does_no
     assert oracle.min_misalignment_mm < 0.1 and oracle.final_misalignment_mm < 0.1
     assert oracle.max_depth_mm == pytest.approx(4.0, abs=0.2)  # on the hole's floor
     assert 0.5 < oracle.inserted_share < 1.0  # in after the descent, and from then on
-    assert oracle.socket_offset_mm == pytest.approx(float(np.linalg.norm(env.physics.hole()[:2])) * 1000)
+    # the offset is the socket body's place drawn by the task (the plug starts over the origin)
+    assert oracle.socket_offset_mm == pytest.approx(np.linalg.norm(env.physics.named.model.body_pos["socket", :2]) * 1000)
     env = env_from_config(cfg, seed=5)
     random = play_episode(env, scripted_policy("random", env, 5, 8), seed=5)
     assert random.socket_offset_mm == pytest.approx(oracle.socket_offset_mm)  # the same socket
     assert random.inserted_share == 0.0 and random.score < oracle.score
-    # it went down beside the socket, off the hole: no insertion depth is counted there
+    # never within the clearance of the hole's axis, so no depth in the hole is counted for it
     assert random.min_misalignment_mm > 0.55 and np.isnan(random.max_depth_mm)
