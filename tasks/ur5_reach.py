@@ -174,12 +174,14 @@ def make(random=None, robot: str = "bundled", environment_kwargs=None) -> contro
         control_timestep=CONTROL_TIMESTEP, **(environment_kwargs or {}))
 
 
-def oracle_policy(physics: Physics) -> np.ndarray:
+def oracle_policy(physics: Physics, action_repeat: int = 1) -> np.ndarray:
     """Scripted expert from the true state: damped least squares on the tool-tip Jacobian.
 
     Solves for the joint step that closes the tip-to-goal error, aims the servo targets at the
     measured joint angles plus that step (so target lead from servo lag is not compounded), and
-    scales to the action range.
+    scales to the action range. With `action_repeat` R its action is held for R env steps, so
+    it moves the servo targets by up to R steps' worth, landing on the aim instead of R times
+    past it.
     """
     jacp = np.zeros((3, physics.model.nv))
     site = physics.model.name2id("tool_tip", "site")
@@ -190,4 +192,4 @@ def oracle_policy(physics: Physics) -> np.ndarray:
     error = physics.tip_to_goal()
     step = jac.T @ np.linalg.solve(jac @ jac.T + 1e-3 * np.eye(3), error)
     target = physics.arm_qpos() + step
-    return np.clip((target - physics.servo_targets()) / MAX_JOINT_STEP, -1.0, 1.0)
+    return np.clip((target - physics.servo_targets()) / (MAX_JOINT_STEP * action_repeat), -1.0, 1.0)

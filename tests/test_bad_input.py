@@ -139,6 +139,8 @@ CASES = [
     ("zero eval episodes", ["eval", "{ckpt}", "--episodes", "0"], r"--episodes must be positive, got 0$"),
     ("zero random repeat", ["tasks", "random", "cartpole-balance", "--action-repeat", "0"],
      r"--action-repeat must be positive, got 0$"),
+    ("zero score repeat", ["tasks", "score", "ur5-reach", "--policy", "oracle", "--action-repeat", "0"],
+     r"--action-repeat must be positive, got 0$"),
     ("eval --json folder missing", ["eval", "{ckpt}", "--json", "/nonexistent/dir/x.json"],
      r"Folder of --json does not exist: /nonexistent/dir$"),
     ("missing checkpoint", ["eval", "{tmp}/nope.pt"], r"Checkpoint not found: .*/nope\.pt$"),

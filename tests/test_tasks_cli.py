@@ -156,6 +156,36 @@ def test_score_runs_the_scripted_oracles_and_matches_a_hand_rollout(custom_tasks
                         r"\(seed 0, 1000 env steps each\)\n", inserted.stdout), inserted.stdout
 
 
+def test_score_at_an_action_repeat_holds_the_oracles_action_and_tells_it_the_repeat(custom_tasks):
+    """At `--action-repeat R` the oracle decides every R env steps, told R; the reach stays."""
+    import numpy as np
+
+    from dreaming_cli.tasks import ur5_reach
+
+    result = _invoke("tasks", "score", "ur5-reach", "--policy", "oracle", "--episodes", "1",
+                     "--seed", "4", "--action-repeat", "8", "--json")
+    assert result.exit_code == 0, result.output
+    scored = json.loads(result.stdout)
+    env = ur5_reach.make(random=4)
+    time_step, total, decisions = env.reset(), 0.0, 0
+    while not time_step.last():
+        action = ur5_reach.oracle_policy(env.physics, action_repeat=8)
+        decisions += 1
+        for _ in range(8):
+            time_step = env.step(action)
+            total += time_step.reward
+            if time_step.last():
+                break
+    assert decisions == 125 and scored["action_repeat"] == 8
+    assert scored["returns"] == [pytest.approx(total)]
+    assert total > 800  # docs/tasks.md: 939 ± 24 over 20 seeds at repeat 8
+    # Told the repeat, the oracle's step is 1/R of its repeat-1 step wherever it is unclipped.
+    env.reset()
+    held, single = ur5_reach.oracle_policy(env.physics, 8), ur5_reach.oracle_policy(env.physics)
+    free = np.abs(single) < 1
+    assert np.allclose(held[free], single[free] / 8)
+
+
 def test_score_random_is_reproducible_on_any_task():
     args = ("tasks", "score", "cartpole-balance", "--episodes", "2", "--seed", "5", "--json")
     first, again = _invoke(*args), _invoke(*args)

@@ -134,12 +134,16 @@ def random_score(name: str, episodes: int, seed: int, action_repeat: int, as_jso
 @click.option("--episodes", type=int, default=10, show_default=True, help="Episodes to average.")
 @click.option("--seed", type=SEED, default=0, show_default=True,
               help="Env seed of the first episode; episode i has seed S+i.")
+@click.option("--action-repeat", type=int, default=1, show_default=True,
+              help="Env steps per decision, as a run's action repeat (the cpu preset's is 8).")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON object (for scripts).")
-def score_task(name: str, policy: str, episodes: int, seed: int, as_json: bool) -> None:
+def score_task(name: str, policy: str, episodes: int, seed: int, action_repeat: int,
+               as_json: bool) -> None:
     """Score a scripted policy on the bare task NAME: the reference scores of docs/tasks.md.
 
-    Episodes of 1000 env steps without pixels or action repeat; the random policy draws a new
-    action every env step. `tasks random` instead scores through the training pipeline.
+    Episodes of 1000 env steps without pixels; the policy decides every `--action-repeat` env
+    steps (default: every step) and its action is held in between; the oracle is told the
+    repeat. `tasks random` instead scores through the training pipeline.
     """
     import numpy as np
 
@@ -153,13 +157,14 @@ def score_task(name: str, policy: str, episodes: int, seed: int, as_json: bool) 
         raise UserError(f"--seed must be in [0, 2**32 - episodes], got {seed}")
     info = registry.resolve(name)
     gl.select_gl_backend()
-    returns = score(info.name, policy, episodes=episodes, seed=seed)
+    returns = score(info.name, policy, episodes=episodes, seed=seed, action_repeat=action_repeat)
     result = {"task": info.name, "version": info.version, "policy": policy, "episodes": episodes,
-              "seeds": [seed, seed + episodes - 1], "returns": returns,
-              "mean": float(np.mean(returns)), "std": float(np.std(returns))}
+              "seeds": [seed, seed + episodes - 1], "action_repeat": action_repeat,
+              "returns": returns, "mean": float(np.mean(returns)), "std": float(np.std(returns))}
     if as_json:
         click.echo(json.dumps(result, indent=2))
     else:
         seeds = f"seed {seed}" if episodes == 1 else f"seeds {seed}–{seed + episodes - 1}"
         click.echo(f"{info.name}: {policy} policy {result['mean']:.1f} ± {result['std']:.1f} over "
-                   f"{episodes} episode{'s' * (episodes > 1)} ({seeds}, 1000 env steps each)")
+                   f"{episodes} episode{'s' * (episodes > 1)} ({seeds}, 1000 env steps each"
+                   + (f", action repeat {action_repeat})" if action_repeat > 1 else ")"))
