@@ -8,7 +8,7 @@ import re
 
 import pytest
 
-from tests.test_doc_links import PAGES, _prose
+from test_doc_links import PAGES, _prose
 
 UNESCAPED_PIPE = re.compile(r"(?<!\\)\|")
 DELIMITER = re.compile(r"^\|?\s*:?-+:?\s*(\|\s*:?-+:?\s*)*\|?$")
