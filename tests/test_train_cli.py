@@ -14,6 +14,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
+from dreaming_cli import provenance
 from dreaming_cli.agent.objectives import registry as objectives
 from dreaming_cli.cli import main
 from dreaming_cli.config import build_config
@@ -62,6 +63,16 @@ def test_smoke_training_writes_the_run_directory(smoke_runs, method):
     final = load_checkpoint(run.checkpoints / "latest.pt")
     assert final["counters"]["finished"] and final["counters"]["step"] == 400
     assert rows[-1]["final"] == 1.0 and len(rows[-1]["eval/returns"]) == 1
+    [entry] = provenance.read(run.root)
+    assert entry["event"] == "start" and entry["resumed_from"] is None
+    assert entry["device"] == "cpu" and entry["precision"] == "float32" and entry["torch_threads"] >= 1
+    assert entry["torch"] == torch.__version__ and entry["mujoco"] and entry["dm_control"]
+    head = subprocess.run(["git", "-C", str(provenance.package_root()), "rev-parse", "HEAD"],
+                          capture_output=True, text=True)
+    if head.returncode == 0:  # an editable install of a checkout: its commit, not just the version
+        assert entry["code"]["commit"] == head.stdout.strip() and isinstance(entry["code"]["dirty"], bool)
+    assert entry["cpu"]["model"] and entry["cpu"]["cores_usable"] >= 1
+    assert entry["gl"]["backend"] in ("egl", "osmesa") and entry["gl"]["renderer"], entry["gl"]
 
 
 def test_extending_a_finished_run_keeps_the_agent_it_ended_with(smoke_runs, tmp_path):
@@ -91,6 +102,9 @@ def test_extending_a_finished_run_keeps_the_agent_it_ended_with(smoke_runs, tmp_
     assert all(torch.equal(kept["agent"][k], before["agent"][k]) for k in before["agent"])
     assert load_checkpoint(ckpts / "final_000001000.pt")["counters"]["finished"]
     assert [r["step"] for r in read_metrics(run / "metrics.jsonl") if "final" in r] == [400, 1000]
+    entries = provenance.read(run)  # the refused resume wrote nothing; the one that ran, its entry
+    assert [e["event"] for e in entries] == ["start", "resume"]
+    assert entries[1]["torch_threads"] == 1 and entries[1]["resumed_from"].endswith(".pt")
 
 
 @pytest.mark.parametrize("method", objectives.names())

@@ -21,6 +21,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from dreaming_cli import provenance
 from dreaming_cli.agent.objectives import registry as objectives
 from dreaming_cli.config import ABSENT_MEANS, Config, flatten, to_dict
 from dreaming_cli.errors import UserError
@@ -128,6 +129,9 @@ class RunRecord:
     last_step: int
     finished: bool
     column: Column = Column(0)
+    commits: tuple[str, ...] = (provenance.UNRECORDED,)
+    """The code commits its starts and resumes ran (provenance.jsonl), or UNRECORDED."""
+    precisions: tuple[str, ...] = ("float32",)
 
     @property
     def label(self) -> str:
@@ -200,10 +204,15 @@ def read_run(path: Path) -> RunRecord:
             raise UserError(f"{run.metrics} holds no readable row (not JSON lines)")
     evals = tuple(p for p in map(_eval_point, rows) if p is not None)
     prefill_returns = _finite(r.get("train/return") for r in rows if r["step"] <= prefill)
+    entries = provenance.read(run.root)
+    commits = sorted({provenance.short_commit(e) for e in entries}) or [provenance.UNRECORDED]
+    precisions = sorted({str(e["precision"]) for e in entries if e.get("precision")}) or [
+        provenance.precision_name(bool(flat.get("train.amp", False)))]
     return RunRecord(
         path=run.root, task=task, method=method, seed=seed, config=flat, evals=evals,
         prefill_returns=prefill_returns, last_step=max((r["step"] for r in rows), default=0),
         finished=any(r.get("final") for r in rows), column=Column(objectives.names().index(method)),
+        commits=tuple(commits), precisions=tuple(precisions),
     )
 
 

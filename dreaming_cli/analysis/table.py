@@ -120,10 +120,27 @@ def build_table(records: Sequence[RunRecord], *, step: int | None = None, episod
         repeated = sorted({s for s in values if values.count(s) > 1})
         if repeated:
             notes.append(f"{task} / {column.label}: several runs with seed {', '.join(map(str, repeated))}; each counts")
+    notes += mixed_provenance_notes(records)
     cells = {key: Cell(tuple(runs)) for key, runs in picked.items() if runs}
     tasks = task_order({r.task for r in records})
     columns = sorted({r.column for r in records}, key=lambda c: c.sort_key)
     return Table(tasks, columns, cells, notes, step, episodes)
+
+
+def mixed_provenance_notes(records: Sequence[RunRecord]) -> list[str]:
+    """One line each where the table's runs ran more than one code commit, or more than one
+    precision (a run that resumed at another is counted under each)."""
+    notes = []
+    for what, values in (("code commits", [r.commits for r in records]),
+                         ("precisions", [r.precisions for r in records])):
+        counts: dict[str, int] = {}
+        for run_values in values:
+            for value in run_values:
+                counts[value] = counts.get(value, 0) + 1
+        if len(counts) > 1:
+            parts = "; ".join(f"{value}: {n} run{'s' if n != 1 else ''}" for value, n in sorted(counts.items()))
+            notes.append(f"this table mixes {len(counts)} {what} ({parts})")
+    return notes
 
 
 # ---------------------------------------------------------------------------------- formatting

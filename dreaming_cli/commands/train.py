@@ -186,6 +186,23 @@ def niceness_note(niceness: int) -> str | None:
             "runs first (start it without `nice` to give it its share)")
 
 
+def record_provenance(cfg: Config, run: RunDir, trainer: Trainer, *, resuming: bool, console) -> None:
+    """Append what this start runs on to the run's provenance.jsonl; on a CUDA device with a
+    software GL renderer, say that rendering runs on the CPU."""
+    from dreaming_cli import provenance
+
+    latest = trainer.checkpoints.latest()
+    entry = provenance.collect(device=trainer.agent.device, amp=cfg.train.amp,
+                               event="resume" if resuming else "start",
+                               checkpoint=latest.name if latest is not None else None)
+    provenance.append(run.root, entry)
+    gl = entry["gl"]
+    if trainer.agent.device.type == "cuda" and provenance.is_software_renderer(gl):
+        console.print(f"rendering runs on the CPU: the GL renderer is {gl.get('renderer')!r} "
+                      "(a software renderer); give the container the GPU's graphics capability "
+                      "(NVIDIA_DRIVER_CAPABILITIES must include graphics) to render on the GPU", highlight=False, soft_wrap=True)
+
+
 def save_config(cfg: Config, run: RunDir) -> None:
     from dreaming_cli import fileio
 
@@ -197,6 +214,7 @@ def _train(cfg: Config, run: RunDir, preset: str) -> None:
     from rich.console import Console
 
     console = Console(stderr=True)
+    resuming = run.has_progress()
     save_config(cfg, run)
     console.print(f"[bold]dreaming[/] {cfg.objective.method} on {cfg.task}, seed {cfg.seed}, "
                   f"preset {preset} -> {run.root}", highlight=False)
@@ -205,6 +223,7 @@ def _train(cfg: Config, run: RunDir, preset: str) -> None:
         note = niceness_note(os.nice(0))
         if note:
             console.print(note, highlight=False, soft_wrap=True)
+        record_provenance(cfg, run, trainer, resuming=resuming, console=console)
         already = trainer.already_finished()
         try:
             counters = trainer.run_training(console)
