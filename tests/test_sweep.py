@@ -163,6 +163,32 @@ def test_runs_go_seed_by_seed_then_task_by_task(tmp_path):
         "cup-catch/dreaming-shared/seed3", "cup-catch/dreaming-augment-none/seed3"]
 
 
+def test_the_cpu_v2_plan_sweeps_list_exactly_its_runs(tmp_path):
+    """results/cpu-v2/PLAN.md's grids: A tops cup-catch up to five seeds per method; B, C and D
+    change the preset's updates per env step alone (and score the final policy on 50 episodes)."""
+    ratio1 = load_sweep(REPO / "sweeps" / "cpu-v2-ratio1.toml", tmp_path)
+    assert sorted(r.name for r in ratio1.runs) == sorted([
+        "cup-catch/dreaming/seed3", "cup-catch/dreaming/seed4", "cup-catch/dreamer/seed4",
+        "cup-catch/dreamer-nce/seed3", "cup-catch/dreamer-nce/seed4"])
+    assert {(r.preset, r.steps, r.overrides) for r in ratio1.runs} == {("cpu", 100_000, ())}
+    committed = {p.relative_to(REPO / "results" / "cpu").as_posix()
+                 for p in (REPO / "results" / "cpu" / "cup-catch").glob("dream*/seed*")
+                 if p.parent.name in ("dreaming", "dreamer", "dreamer-nce")}
+    assert not committed & {r.name for r in ratio1.runs}  # no committed seed is run again
+    assert len(committed | {r.name for r in ratio1.runs}) == 15
+    ratio2 = load_sweep(REPO / "sweeps" / "cpu-v2-ratio2.toml", tmp_path)
+    grids = {task: sorted(r.name for r in ratio2.runs if r.task == task)
+             for task in ("cup-catch", "cartpole-balance", "ur5-reach")}
+    methods = ("dreaming", "dreamer", "dreamer-nce")
+    assert grids["cup-catch"] == sorted(f"cup-catch/{m}/seed{s}" for m in methods for s in range(5))
+    assert grids["ur5-reach"] == sorted(f"ur5-reach/{m}/seed{s}" for m in methods for s in range(5))
+    assert grids["cartpole-balance"] == sorted(f"cartpole-balance/{m}/seed0" for m in methods)
+    assert len(ratio2.runs) == 33
+    for run in ratio2.runs:
+        assert run.preset == "cpu" and run.steps == (100_000 if run.task == "cup-catch" else 40_000)
+        assert dict(run.overrides) == {"train.train_steps": "100", "train.final_eval_episodes": "50"}
+
+
 def test_unfinished_runs_are_resumed_before_new_ones_start(tmp_path):
     sweep = load_sweep(REPO / "sweeps" / "cpu-easy.toml", tmp_path)
     kinds = ["new", "finished", "partial", "new", "partial", "finished"]
