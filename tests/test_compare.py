@@ -116,3 +116,85 @@ def test_report_compare_through_the_cli(runs):
     bad = subprocess.run([sys.executable, "-m", "dreaming_cli", "report", str(runs), "--compare",
                           "--format", "csv"], capture_output=True, text=True, env=env, timeout=120)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+
+def write_grid_run(root: Path, method: str, seed: int, returns: list[list[float]], **overrides) -> None:
+    """A run whose evaluations are `returns` (periodic rows, the last one final), with config overrides."""
+    cfg = build_config("smoke", {"objective.method": method, **overrides}, task="cup-catch", seed=seed)
+    run = root / method / f"seed{seed}"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps(to_dict(cfg)))
+    rows = [{"step": 100 * (i + 1), "eval/returns": r} for i, r in enumerate(returns)]
+    rows[-1]["final"] = 1.0
+    (run / "metrics.jsonl").write_text("".join(json.dumps(row) + "\n" for row in rows))
+
+
+def two_ratio_grid(tmp_path: Path) -> Path:
+    """Three methods at two update ratios: 10 final episodes at the first, 50 at the second."""
+    rng = np.random.default_rng(0)
+    centre = {"dreaming": 800, "dreamer": 400, "dreamer-nce": 500}
+    for ratio, (folder, finals) in {2: ("ratio1", 10), 4: ("ratio2", 50)}.items():
+        for method, mean in centre.items():
+            for seed in range(4):
+                periodic = [0.0, 100.0, 200.0]  # an evaluation before the final one
+                final = list(rng.normal(mean - 100 * (ratio == 4) * (method == "dreaming"), 50, finals))
+                write_grid_run(tmp_path / folder, method, seed, [periodic, final],
+                               **{"train.train_steps": ratio, "train.final_eval_episodes": finals})
+    return tmp_path
+
+
+def test_a_table_of_two_update_ratios_compares_the_methods_within_each_ratio(tmp_path):
+    """The pre-registered family of results/cpu-v2/PLAN.md: each baseline against Dreaming at
+    the same ratio, four tests, Holm over those four; nothing across ratios."""
+    root = two_ratio_grid(tmp_path)
+    records, _ = load_runs([root])
+    table = tables.build_table(records, episodes=None)
+    pairs = {(c.column.label, c.reference.label) for c in comparing.compare(table)}
+    assert pairs == {
+        ("Dreamer w/ J_likelihood (train_steps=2)", "Dreaming (train_steps=2)"),
+        ("Dreamer w/ J_NCE (train_steps=2)", "Dreaming (train_steps=2)"),
+        ("Dreamer w/ J_likelihood (train_steps=4)", "Dreaming (train_steps=4)"),
+        ("Dreamer w/ J_NCE (train_steps=4)", "Dreaming (train_steps=4)"),
+    }
+    counts = {c.label: {len(run.returns) for run in table.cell("cup-catch", c).runs} for c in table.columns}
+    assert counts["Dreaming (train_steps=2)"] == {10} and counts["Dreaming (train_steps=4)"] == {50}
+
+
+def test_episodes_final_takes_each_runs_final_evaluation_whatever_its_size(tmp_path):
+    root = two_ratio_grid(tmp_path)
+    records, _ = load_runs([root / "ratio2" / "dreaming"])
+    final = tables.build_table(records, episodes=None).cells
+    [cell] = final.values()
+    assert [len(run.returns) for run in cell.runs] == [50] * 4
+    last10 = tables.build_table(records, episodes=10).cells
+    assert [len(run.returns) for run in next(iter(last10.values())).runs] == [10] * 4
+    records, _ = load_runs([root / "ratio1" / "dreamer"])
+    spanning = tables.build_table(records, episodes=12)  # 10 final + 2 of the periodic row before
+    assert [run.returns[:2] for run in spanning.cell("cup-catch", spanning.columns[0]).runs][0] == (100.0, 200.0)
+
+
+def test_a_holm_verdict_reads_the_adjusted_p(tmp_path):
+    root = two_ratio_grid(tmp_path)
+    records, _ = load_runs([root])
+    table = tables.build_table(records, episodes=None)
+    own, family = comparing.compare(table), comparing.compare(table, verdict_on="holm")
+    assert [c.p_holm for c in own] == [c.p_holm for c in family]
+    for mine, theirs in zip(own, family):
+        adjusted = comparing.Comparison(**{**vars(mine), "p": mine.p_holm})
+        assert theirs.verdict == adjusted.verdict  # the p Holm, read as if it were the p
+    text = comparing.to_markdown(family)
+    assert "The verdict reads p Holm, the comparisons as one family." in text
+
+
+def test_report_episodes_final_and_verdict_holm_through_the_cli(tmp_path):
+    from click.testing import CliRunner
+
+    from dreaming_cli.cli import main
+
+    root = two_ratio_grid(tmp_path)
+    done = CliRunner().invoke(main, ["report", str(root), "--episodes", "final", "--compare", "--verdict", "holm"])
+    assert done.exit_code == 0, done.output
+    assert "the episodes of the newest evaluation" in done.output and "(4×50)" in done.output
+    assert done.output.count("| cup-catch |") == 4 + 1  # four comparisons and the table's row
+    bad = CliRunner().invoke(main, ["report", str(root), "--episodes", "last"])
+    assert bad.exit_code == 2 and "neither a number of episodes nor 'final'" in bad.output

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from dreaming_cli.analysis.runs import Column
+from dreaming_cli.analysis.runs import ABLATION_KEYS, Column
 from dreaming_cli.analysis.table import Cell, Table
 
 MIN_SEEDS = 3
@@ -44,15 +44,18 @@ class Comparison:
     """`p` adjusted for every comparison of the same report (`holm`)."""
     improvement: float = math.nan
     """P(a seed of the column scores above a seed of the reference), `improvement_probability`."""
+    verdict_on: str = "p"
+    """"p": the verdict reads this comparison's own p; "holm": its Holm-adjusted p."""
 
     @property
     def verdict(self) -> str:
         if min(self.seeds) < MIN_SEEDS:
             return f"too few seeds to tell ({self.seeds[0]} vs {self.seeds[1]}; {MIN_SEEDS}+ each needed)"
         low, high = self.ci
-        if low > 0 and self.p < 0.05:
+        p = self.p_holm if self.verdict_on == "holm" else self.p
+        if low > 0 and p < 0.05:
             return "ahead"
-        if high < 0 and self.p < 0.05:
+        if high < 0 and p < 0.05:
             return "behind"
         return "no clear difference"
 
@@ -118,27 +121,65 @@ def bootstrap_ci(
     return float(np.quantile(diff, tail)), float(np.quantile(diff, 1 - tail))
 
 
-def compare(table: Table, reference: Column | None = None) -> list[Comparison]:
-    """Every other column of every task against `reference` (default: the first column)."""
+def setting(column: Column) -> tuple:
+    """The column's config values apart from the paper's ablations: what a baseline is compared
+    at (train_steps=100, say), where an ablation is a variant of the reference method."""
+    return tuple((k, v) for k, v in column.variant if k not in ABLATION_KEYS)
+
+
+def references(columns: Sequence[Column], reference: Column | None = None) -> dict[Column, Column]:
+    """The column each other column is compared with. By default every column is compared with
+    the first (the reference method's own); where columns differ in a setting other than the
+    ablations (update ratio, discount, ...), each is compared with the reference method's column
+    at the same setting, if there is one, so that a table holding two update ratios compares
+    the methods within each ratio and not one ratio against the other."""
+    if not columns:
+        return {}
+    first = columns[0] if reference is None else reference
+    if reference is not None:
+        return {c: first for c in columns if c != first}
+    own = {setting(c): c for c in reversed(columns)
+           if c.method_rank == first.method_rank and not [k for k, _ in c.variant if k in ABLATION_KEYS]}
+    grouped = {key: [c for c in columns if setting(c) == key] for key in {setting(c) for c in columns}}
+    out = {}
+    for column in columns:
+        if column == first:
+            continue
+        ref = own.get(setting(column))
+        if ref is not None and ref != column:
+            out[column] = ref
+        elif ref == column and len(grouped[setting(column)]) > 1:
+            continue  # the reference of its own setting's columns
+        else:
+            out[column] = first
+    return out
+
+
+def compare(table: Table, reference: Column | None = None, *, verdict_on: str = "p") -> list[Comparison]:
+    """Every other column of every task against its reference (`references`; `reference` given:
+    that column for all). `verdict_on` "holm": the verdicts read the Holm-adjusted p."""
     if not table.columns:
         return []
-    reference = table.columns[0] if reference is None else reference
+    refs = references(table.columns, reference)
     out = []
     for task in table.tasks:
-        ref = table.cell(task, reference)
-        if ref is None:
-            continue
         for column in table.columns:
-            cell = table.cell(task, column)
-            if column == reference or cell is None:
+            cell, reference_column = table.cell(task, column), refs.get(column)
+            ref = table.cell(task, reference_column) if reference_column is not None else None
+            if cell is None or ref is None:
                 continue
             a, b = seed_scores(cell), seed_scores(ref)
             t, df, p = welch(a, b)
             ci = bootstrap_ci([r.returns for r in cell.runs], [r.returns for r in ref.runs])
-            out.append(Comparison(task, column, reference, float(a.mean() - b.mean()), ci, t, df, p,
-                                  (len(a), len(b)), improvement=improvement_probability(a, b)))
+            out.append(Comparison(task, column, reference_column, float(a.mean() - b.mean()), ci, t, df, p,
+                                  (len(a), len(b)), improvement=improvement_probability(a, b),
+                                  verdict_on=verdict_on))
     adjusted = holm([c.p for c in out])
     return [dataclasses.replace(c, p_holm=q) for c, q in zip(out, adjusted)]
+
+
+VERDICT_TEXT = {"p": "The verdict reads p, each comparison on its own.",
+                "holm": "The verdict reads p Holm, the comparisons as one family."}
 
 
 def to_markdown(comparisons: Sequence[Comparison], decimals: int = 0) -> str:
@@ -150,7 +191,7 @@ def to_markdown(comparisons: Sequence[Comparison], decimals: int = 0) -> str:
         f"hierarchical bootstrap (seeds, then episodes; {BOOTSTRAP_SAMPLES} samples); Welch's t "
         "over seeds, two-sided p; p Holm: the same p adjusted for all "
         f"{sum(not math.isnan(c.p) for c in comparisons)} tests of this table (Holm–Bonferroni). "
-        "The verdict reads p, each comparison on its own. P(>): the share of (column seed, "
+        f"{VERDICT_TEXT[comparisons[0].verdict_on]} P(>): the share of (column seed, "
         "reference seed) pairs in which the column's seed scores higher (ties half).", "",
         "| Task | Column | vs | Δ | 95% CI | Welch t (df) | p | p Holm | P(>) | verdict |",
         "|:--|:--|:--|--:|--:|--:|--:|--:|--:|:--|",

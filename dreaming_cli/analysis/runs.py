@@ -141,10 +141,14 @@ class RunRecord:
     def target_steps(self) -> int | None:
         return self.config.get("train.steps")
 
-    def last_episodes(self, step: int | None = None, count: int = 10) -> Episodes | None:
+    def last_episodes(self, step: int | None = None, count: int | None = 10) -> Episodes | None:
         """The last `count` evaluation episodes at or before `step` (None: the run's end),
-        counting back through the evaluation rows; None when there is none."""
+        counting back through the evaluation rows; `count` None: every episode of the newest
+        such row (a finished run's final evaluation, however many episodes it had). None when
+        there is none."""
         rows = [e for e in self.evals if (step is None or e.step <= step) and e.returns]
+        if count is None:
+            return Episodes(self, rows[-1].returns, rows[-1].step) if rows else None
         taken: list[float] = []
         for row in reversed(rows):
             taken[:0] = row.returns[-(count - len(taken)):]

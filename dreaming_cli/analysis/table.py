@@ -1,7 +1,8 @@
 """The paper's results table from run records: aggregation, then md, csv or LaTeX.
 
 A cell is one task × one column: the last `episodes` evaluation episodes of every run (seed) at
-(or nearest before) the asked step, pooled; mean ± std (population std) over seeds × episodes,
+(or nearest before) the asked step, pooled (`episodes` None: each run's newest evaluation, its
+final one for a finished run, whatever its number of episodes); mean ± std (population std) over seeds × episodes,
 as Table I reports 4 seeds × 10 consecutive episodes. A missing cell is shown as missing,
 never as a zero; the best mean of a row is bold.
 """
@@ -64,7 +65,8 @@ class Table:
     cells: dict[tuple[str, Column], Cell]
     notes: list[str]
     step: int | None
-    episodes: int
+    episodes: int | None
+    """None: each run's newest (final) evaluation, all its episodes."""
 
     def cell(self, task: str, column: Column) -> Cell | None:
         return self.cells.get((task, column))
@@ -88,7 +90,7 @@ def task_order(tasks: set[str]) -> list[str]:
     return known + sorted(tasks - set(known))
 
 
-def build_table(records: Sequence[RunRecord], *, step: int | None = None, episodes: int = 10) -> Table:
+def build_table(records: Sequence[RunRecord], *, step: int | None = None, episodes: int | None = 10) -> Table:
     notes: list[str] = []
     picked: dict[tuple[str, Column], list[Episodes]] = {}
     for record in sorted(records, key=lambda r: (r.task, r.column.sort_key, r.seed, str(r.path))):
@@ -108,7 +110,7 @@ def build_table(records: Sequence[RunRecord], *, step: int | None = None, episod
                          f"its evaluation at step {got.step} is used")
         picked[key].append(got)
     for (task, column), runs in picked.items():
-        short = [len(run.returns) for run in runs if len(run.returns) < episodes]
+        short = [len(run.returns) for run in runs if episodes is not None and len(run.returns) < episodes]
         if short:
             upto = "in all" if step is None else f"up to step {step}"
             notes.append(f"{task} / {column.label}: {len(short)} of {len(runs)} runs have fewer than {episodes} "
@@ -166,7 +168,9 @@ PAPER_CAPTION = ("Rows marked \"paper\": the paper's Tables I–IV for the same 
 
 def caption(table: Table, paper: bool = False) -> str:
     at = "each run's final step" if table.step is None else f"step {table.step} (or the nearest evaluation before it)"
-    text = (f"Mean ± std over seeds × the last {table.episodes} evaluation episodes at {at}; "
+    which = ("the episodes of the newest evaluation" if table.episodes is None
+             else f"the last {table.episodes} evaluation episodes")
+    text = (f"Mean ± std over seeds × {which} at {at}; "
             f"(seeds×episodes) behind each cell; best per task in bold; {MISSING}: no run.")
     return f"{text} {PAPER_CAPTION}" if paper else text
 
