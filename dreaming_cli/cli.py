@@ -60,11 +60,21 @@ def _one_line_usage_errors() -> Iterator[None]:
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--debug", is_flag=True, help="Show full tracebacks for errors.")
+@click.option("--tasks-from", "task_files", multiple=True, metavar="FILE.py",
+              help="A task of your own (docs/tasks.md): train, evaluate, render and list it like a "
+                   "built-in one. Repeatable; adds to $DREAMING_TASKS for the runs it starts.")
 @click.pass_context
-def main(ctx: click.Context, debug: bool) -> None:
+def main(ctx: click.Context, debug: bool, task_files: tuple[str, ...]) -> None:
     """Dreaming: model-based RL from pixels without reconstruction (Okada & Taniguchi, 2021)."""
     ctx.ensure_object(dict)
     ctx.obj["debug"] = debug
+    if task_files:
+        from dreaming_cli.envs import user_tasks
+
+        try:
+            user_tasks.add_sources(list(task_files))
+        except UserError as exc:
+            _fail(str(exc))
 
 
 def _register() -> None:

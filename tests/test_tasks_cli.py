@@ -104,7 +104,8 @@ def test_the_installed_console_script_reports_an_unknown_task_in_one_line():
     unknown = _script("tasks", "show", "walker-wlak")
     assert unknown.returncode == 2 and unknown.stdout == ""
     assert unknown.stderr.strip().splitlines() == [
-        "Error: Unknown task 'walker-wlak'. Did you mean: walker-walk? See 'dreaming tasks list'."
+        "Error: Unknown task 'walker-wlak'. Did you mean: walker-walk? See 'dreaming tasks list'; "
+        "a task of your own: 'dreaming --tasks-from FILE.py ...' (docs/tasks.md)."
     ]
 
 

@@ -18,7 +18,7 @@ from dreaming_cli.envs import registry
 
 @click.group()
 def tasks() -> None:
-    """The task suite: the paper's 15 tasks and every DeepMind Control task."""
+    """The task suite: the paper's 15 tasks, every DeepMind Control task, and your own (--tasks-from)."""
 
 
 @tasks.command("list")
@@ -26,7 +26,7 @@ def tasks() -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON list (for scripts).")
 def list_tasks(show_all: bool, as_json: bool) -> None:
     """List the paper's 15 tasks (or all) with their action size, cameras, limits, versions."""
-    infos = registry.all_tasks() if show_all else registry.paper_tasks()
+    infos = registry.all_tasks() if show_all else registry.paper_tasks() + registry.user_task_infos()
     if as_json:
         click.echo(json.dumps([_record(info) for info in infos], indent=2))
     else:
@@ -67,6 +67,8 @@ def _record(info: registry.TaskInfo) -> dict:
 
 def _table(infos: list[registry.TaskInfo], show_all: bool) -> Table:
     title = "All tasks" if show_all else "The paper's 15 tasks (--all for every DMC task)"
+    if any(info.suite == "user" for info in infos):
+        title += ", and yours"
     table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
     for header, justify in [
         ("name", "left"), ("suite", "left"), ("action\ndim", "right"), ("image", "right"),
@@ -168,3 +170,22 @@ def score_task(name: str, policy: str, episodes: int, seed: int, action_repeat: 
         click.echo(f"{info.name}: {policy} policy {result['mean']:.1f} ± {result['std']:.1f} over "
                    f"{episodes} episode{'s' * (episodes > 1)} ({seeds}, 1000 env steps each"
                    + (f", action repeat {action_repeat})" if action_repeat > 1 else ")"))
+
+
+@tasks.command("check")
+@click.argument("name")
+def check_task(name: str) -> None:
+    """Put NAME through the checks every built-in task passes: specs, an episode, seeding, bad
+    actions (real physics and rendering, a few seconds). Exit code 1 when one fails."""
+    from dreaming_cli.envs import contract, gl
+
+    info = registry.resolve(name)
+    gl.select_gl_backend()
+    results = contract.check_task(info.name)
+    for result in results:
+        mark = "ok  " if result.passed else "FAIL"
+        click.echo(f"{mark} {result.name}" + (f": {result.detail}" if result.detail else ""))
+    failed = sum(not r.passed for r in results)
+    click.echo(f"{info.name}: {len(results) - failed} of {len(results)} checks passed")
+    if failed:
+        raise SystemExit(1)

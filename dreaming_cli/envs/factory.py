@@ -11,7 +11,7 @@ from typing import Any
 import dm_env
 import numpy as np
 
-from dreaming_cli.envs import gl, registry
+from dreaming_cli.envs import gl, registry, user_tasks
 from dreaming_cli.envs.wrappers import (
     ActionRepeat,
     CheckActions,
@@ -93,13 +93,14 @@ def _load(info: registry.TaskInfo, seed: int, time_limit: int, kwargs: dict[str,
     for key, argument in (("random", "seed"), ("time_limit", "time_limit")):
         if key in kwargs:
             raise ValueError(f"pass task_kwargs[{key!r}] as make_env({argument}=...)")
-    if info.suite == "custom":
+    if info.suite in ("custom", "user"):
         if time_limit > info.time_limit:
             raise ValueError(
                 f"{info.name} ends its episodes after {info.time_limit} env steps; "
                 f"a time limit of {time_limit} cannot be reached"
             )
-        return importlib.import_module(info.module).make(random=seed, **kwargs)
+        module = user_tasks.module_for(info.name) if info.suite == "user" else importlib.import_module(info.module)
+        return module.make(random=seed, **kwargs)
     gl.ensure_gl_selected()
     from dm_control import suite  # imports dm_control's renderer: deferred until now
 

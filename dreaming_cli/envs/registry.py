@@ -19,7 +19,7 @@ import importlib
 import importlib.metadata
 from typing import Literal
 
-from dreaming_cli.envs import gl
+from dreaming_cli.envs import gl, user_tasks
 from dreaming_cli.errors import UnknownTaskError
 
 ACTION_REPEAT = 2  # docs/method.md §5: every task, DMC and custom.
@@ -32,7 +32,9 @@ class TaskInfo:
     """What the env factory and `dreaming tasks list` need to know about one task."""
 
     name: str
-    suite: Literal["dmc", "custom"]
+    suite: Literal["dmc", "custom", "user"]
+    """dmc: dm_control's suite; custom: this project's MJCF tasks; user: a task of the user's
+    own (`user_tasks`)."""
     cameras: tuple[int | str, ...]
     """Camera ids (DMC) or names (custom); several are averaged into the one agent image."""
     action_dim: int
@@ -43,7 +45,7 @@ class TaskInfo:
     task: str | None = None
     """DMC task, e.g. 'turn_easy'; None for custom tasks."""
     module: str | None = None
-    """Import path of a custom task's module (it has `make(random=None, **kwargs)`)."""
+    """Import path of a custom or user task's module (it has `make(random=None, **kwargs)`)."""
     time_limit: int = TIME_LIMIT
     """Env steps per episode."""
     action_repeat: int = ACTION_REPEAT
@@ -115,18 +117,38 @@ def _dmc_info(domain: str, task: str) -> TaskInfo:
 
 @functools.cache
 def _custom_info(name: str) -> TaskInfo:
-    """Imports the custom task; builds it once for its action size unless it says `ACTION_DIM`."""
     gl.ensure_gl_selected()
     from dreaming_cli.tasks import TASKS  # imports dm_control: deferred until now
 
-    module = TASKS[name]
+    return _module_info(name, TASKS[name], "custom")
+
+
+def _module_info(name: str, module, suite: Literal["custom", "user"]) -> TaskInfo:
+    """A task module's info; builds the task once for its action size unless it says `ACTION_DIM`."""
     action_dim = getattr(module, "ACTION_DIM", None)
     if action_dim is None:
         action_dim = int(module.make(random=0).action_spec().shape[0])
     return TaskInfo(
-        name=name, suite="custom", module=module.__name__, cameras=tuple(module.CAMERAS),
+        name=name, suite=suite, module=module.__name__, cameras=tuple(module.CAMERAS),
         action_dim=int(action_dim), description=module.DESCRIPTION, version=module.VERSION,
     )
+
+
+def _user_infos() -> dict[str, TaskInfo]:
+    """The user's own tasks (`user_tasks`), none of them named as a built-in task."""
+    found = user_tasks.user_tasks()
+    if not found:
+        return {}
+    gl.ensure_gl_selected()  # a task module imports dm_control
+    builtin = set(_PAPER_CUSTOM) | {n for d, t in _all_dmc() for n in _aliases(d, t)}
+    out = {}
+    for name, module in found.items():
+        if name.lower() in builtin:
+            raise user_tasks.TaskFileError(
+                f"user task {name!r} ({module.__name__}) has the name of a built-in task; give it "
+                "another NAME")
+        out[name.lower()] = _module_info(name.lower(), module, "user")
+    return out
 
 
 @functools.cache
@@ -147,6 +169,9 @@ def _lookup(name: str, dmc_tasks: tuple[tuple[str, str], ...]) -> TaskInfo | Non
     key = name.strip().lower()
     if key.replace("_", "-") in _PAPER_CUSTOM:
         return _custom_info(key.replace("_", "-"))
+    user = _user_infos()
+    if key in user:
+        return user[key]
     for domain, task in dmc_tasks:
         if key in _aliases(domain, task):
             return _dmc_info(domain, task)
@@ -159,11 +184,17 @@ def resolve(name: str) -> TaskInfo:
     info = _lookup(name, paper_dmc) or _lookup(name, _all_dmc())
     if info is not None:
         return info
-    known = [*_PAPER_CUSTOM, *(dmc_name(d, t) for d, t in _all_dmc())]
+    known = [*_PAPER_CUSTOM, *_user_infos(), *(dmc_name(d, t) for d, t in _all_dmc())]
     close = difflib.get_close_matches(name.lower(), known, n=3, cutoff=0.7)
     prefixed = [k for k in known if k.startswith(name.lower()) and k not in close]
     hint = f" Did you mean: {', '.join((close + prefixed)[:5])}?" if close or prefixed else ""
-    raise UnknownTaskError(f"Unknown task {name!r}.{hint} See 'dreaming tasks list'.")
+    raise UnknownTaskError(f"Unknown task {name!r}.{hint} See 'dreaming tasks list'; a task of "
+                           f"your own: 'dreaming --tasks-from FILE.py ...' (docs/tasks.md).")
+
+
+def user_task_infos() -> list[TaskInfo]:
+    """The user's own tasks (`DREAMING_TASKS`, `--tasks-from`, entry points), by name."""
+    return [info for _, info in sorted(_user_infos().items())]
 
 
 def paper_task_names() -> tuple[str, ...]:
@@ -188,4 +219,4 @@ def all_tasks() -> list[TaskInfo]:
     """The paper's tasks, then every other DMC task in `dm_control.suite.ALL_TASKS` order."""
     paper = paper_tasks()
     names = {info.name for info in paper}
-    return paper + [info for info in dmc_tasks() if info.name not in names]
+    return paper + [info for info in dmc_tasks() if info.name not in names] + user_task_infos()
