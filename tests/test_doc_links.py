@@ -72,8 +72,8 @@ def broken_links(page: Path) -> list[str]:
 
 
 def test_the_slug_follows_github():
-    assert github_slug("What the latents hold: the pole is one pixel wide (2026-12-22, session 27)") == (
-        "what-the-latents-hold-the-pole-is-one-pixel-wide-2026-12-22-session-27")
+    assert github_slug("Cartpole-balance: the pole is one pixel wide (64 × 64, K = 3)") == (
+        "cartpole-balance-the-pole-is-one-pixel-wide-64--64-k--3")
     assert github_slug("Why `dreamer`'s actor goes bang-bang") == "why-dreamers-actor-goes-bang-bang"
     assert github_slug("Open-loop prediction (Fig. 4)") == "open-loop-prediction-fig-4"
 

@@ -265,7 +265,7 @@ def test_without_ckpt_the_newest_run_under_runs_is_used(smoke_run, monkeypatch):
     smoke_run("dreamer-nce")  # a second run beside the one that is made the newest
     newer = smoke_run("dreamer")
     step_file = newer / "checkpoints" / "step_000000200.pt"
-    later = time.time() + 3600  # newer than any other run of the session
+    later = time.time() + 3600  # newer than any other run of this test run
     os.utime(step_file, (later, later))
     monkeypatch.chdir(smoke_run.base)
     result = invoke("video", "--size", 64)
