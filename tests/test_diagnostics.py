@@ -1,4 +1,4 @@
-"""The diagnostic scripts under benchmarks/ whose figures docs/results.md quotes: the parts their
+"""The diagnostic scripts under diagnostics/ whose figures docs/results.md quotes: the parts their
 conclusions rest on, against the real physics and hand computations."""
 
 import numpy as np
@@ -6,11 +6,11 @@ import pytest
 import torch
 from dm_control import suite
 
-from benchmarks.actor_only import agent_from_checkpoint
-from benchmarks.connector_play import play_episode, scripted_policy
-from benchmarks.model_ranking import copy_scene, spearman, true_return
-from benchmarks.reacher_targets import ridge_r2, target_offset
-from benchmarks.state_probe import (
+from diagnostics.actor_only import agent_from_checkpoint
+from diagnostics.connector_play import play_episode, scripted_policy
+from diagnostics.model_ranking import copy_scene, spearman, true_return
+from diagnostics.reacher_targets import ridge_r2, target_offset
+from diagnostics.state_probe import (
     component_names, episodes_per_render_size, features, fit_cnn, fit_mlp, parse_where, pixel_pairs, play, probe,
     state_vector)
 from dreaming_cli.agent.build import build_agent
@@ -70,7 +70,7 @@ def test_ridge_r2_is_one_for_a_linear_target_and_near_zero_for_noise():
 
 @pytest.mark.parametrize("keep_actor", [False, True])
 def test_actor_only_keeps_the_world_model_and_the_actor_only_if_asked(keep_actor):
-    """`benchmarks.actor_only --keep-actor` trains the checkpoint's own actor; without it a
+    """`diagnostics.actor_only --keep-actor` trains the checkpoint's own actor; without it a
     fresh one, on the checkpoint's world model and value either way."""
     cfg = build_config("smoke")
     torch.manual_seed(1)

@@ -1,6 +1,6 @@
 """Does a checkpoint's world model rank action sequences as the real env does?
 
-    python -m benchmarks.model_ranking CKPT [--episodes 2] [--every 4] [--until 24] [--seed 321]
+    python -m diagnostics.model_ranking CKPT [--episodes 2] [--every 4] [--until 24] [--seed 321]
 
 Along episodes of the checkpoint's own policy (mean action), every `--every` agent steps the
 physics state is copied into a second env of the task and six open-loop sequences of H agent

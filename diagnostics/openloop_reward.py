@@ -1,6 +1,6 @@
 """How far ahead a checkpoint's prior still predicts reward, on the episodes it was trained on.
 
-    python -m benchmarks.openloop_reward CKPT [--batches 4] [--mean]
+    python -m diagnostics.openloop_reward CKPT [--batches 4] [--mean]
 
 Sequences of the run's own replay are filtered to posteriors; from each posterior the prior is
 rolled k = 0..H steps open loop with the actions the episode took, and the reward head's output
@@ -8,7 +8,7 @@ at step k is compared with the reward the env gave there: mean |error|, the same
 guess (the batch's mean reward), and the correlation. Where the correlation has fallen to ~0, the
 imagination of that many steps tells the actor nothing about its actions. `--mean` rolls the
 prior's means instead of samples (what is lost to the prior's noise). A diagnostic of
-docs/results.md; `benchmarks.model_ranking` asks the same of action sequences the replay lacks.
+docs/results.md; `diagnostics.model_ranking` asks the same of action sequences the replay lacks.
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from dreaming_cli.agent.build import build_agent
 from dreaming_cli.config import from_dict
 from dreaming_cli.training.checkpoint import load_checkpoint
 
-from benchmarks.actor_only import replay_as_seen
+from diagnostics.actor_only import replay_as_seen
 
 
 def main() -> None:

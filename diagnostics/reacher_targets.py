@@ -1,6 +1,6 @@
 """Which reacher targets a run's episodes reach, and whether its latent state knows the target.
 
-    python -m benchmarks.reacher_targets RUN [--checkpoint CKPT] [--context 5]
+    python -m diagnostics.reacher_targets RUN [--checkpoint CKPT] [--context 5]
 
 Reacher's target is drawn anew for every episode (radius and angle around the arm's base), and
 its reward is 1 only inside the target: an agent that has not learned to aim at the target

@@ -1,6 +1,6 @@
 """What the actor learns on a frozen world model, under an entropy weight and an initial std.
 
-    python -m benchmarks.actor_only CKPT --entropy 1e-2 [--init-std 1] [--updates 300] [--seed 0]
+    python -m diagnostics.actor_only CKPT --entropy 1e-2 [--init-std 1] [--updates 300] [--seed 0]
         [--set model.actor_mean_scale=2 --set behavior.return_norm=false ...] [--keep-actor]
 
 From a checkpoint (best one taken before the actor trained: its model and value have learned,

@@ -1,9 +1,9 @@
 """Train a checkpoint's world model further under other objective settings, and save the result.
 
-    python -m benchmarks.refit_model CKPT OUT.pt --updates 600 [--set objective.free_nats=0.5]...
+    python -m diagnostics.refit_model CKPT OUT.pt --updates 600 [--set objective.free_nats=0.5]...
 
 Only the world model's optimiser steps (actor, value and probe untouched), on batches of the
-episodes the checkpoint had seen, so `benchmarks.model_ranking OUT.pt` then says whether the
+episodes the checkpoint had seen, so `diagnostics.model_ranking OUT.pt` then says whether the
 setting changes what the model predicts, before a whole training run is spent on it. A
 diagnostic of docs/results.md.
 """
@@ -20,7 +20,7 @@ from dreaming_cli.agent.build import build_agent
 from dreaming_cli.config import from_dict, parse_overrides, set_value, to_dict
 from dreaming_cli.training.checkpoint import METADATA_KEYS, load_checkpoint, save_checkpoint
 
-from benchmarks.actor_only import replay_as_seen
+from diagnostics.actor_only import replay_as_seen
 
 
 def main() -> None:

@@ -1,8 +1,8 @@
 """What a Connector-insert policy does with the plug, read from the physics, episode by episode.
 
-    python -m benchmarks.connector_play CKPT [--episodes 10] [--seed 0] [--explore]
-    python -m benchmarks.connector_play CKPT --policy oracle   # the ceiling at the run's repeat
-    python -m benchmarks.connector_play --preset cpu --policy random   # no checkpoint: a preset's env
+    python -m diagnostics.connector_play CKPT [--episodes 10] [--seed 0] [--explore]
+    python -m diagnostics.connector_play CKPT --policy oracle   # the ceiling at the run's repeat
+    python -m diagnostics.connector_play --preset cpu --policy random   # no checkpoint: a preset's env
 
 The return alone does not say whether a policy aligns and fails to descend, descends off the hole
 onto the rim, or inserts late. This plays fresh episodes through the run's own env pipeline

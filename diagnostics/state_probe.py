@@ -1,6 +1,6 @@
 """How much of the physical state a checkpoint's latent holds, filtered and imagined.
 
-    python -m benchmarks.state_probe CKPT [CKPT ...] [--episodes 32] [--scales 1.0 0.3]
+    python -m diagnostics.state_probe CKPT [CKPT ...] [--episodes 32] [--scales 1.0 0.3]
         [--horizons 0 1 3 7 15] [--context 5] [--readout ridge|mlp] [--where 'position[1]>0.8'] [--pixels]
 
 A linear probe of the representation. Episodes of the checkpoints' task are played with uniform
@@ -35,8 +35,8 @@ from dreaming_cli.envs import gl
 from dreaming_cli.errors import UserError
 from dreaming_cli.training.restore import restore_agent
 
-from benchmarks.model_ranking import bare
-from benchmarks.reacher_targets import fit_ridge
+from diagnostics.model_ranking import bare
+from diagnostics.reacher_targets import fit_ridge
 
 
 def state_vector(env) -> np.ndarray:
