@@ -161,8 +161,8 @@ class OptimConfig:
     """When an update's optimisers step. `joint`, the official Dreamer v1 code's: the world
     model's, the actor's and the value's gradients are all computed first, then all three step,
     so imagination runs on the world model as it was before the update. `sequential`: the world
-    model steps first and the actor imagines on the stepped model (this project's only order
-    until 2026-12-21; every `cpu`-preset result in docs/results.md ran with it)."""
+    model steps first and the actor imagines on the stepped model (every `cpu`-preset result in
+    docs/results.md ran with it; the `cpu` preset keeps it)."""
 
 
 @dataclass

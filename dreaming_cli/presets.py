@@ -1,6 +1,6 @@
 """Named presets: the config values each one changes from the defaults (`paper`), with the reason
 for each value beside it. `build_config` (dreaming_cli/config.py) applies them; a preset names
-dotted keys, so a typo in one fails the first build (tests/test_config.py builds every preset)."""
+dotted keys, so a typo in one fails the first build (tests/test_config_cli.py builds every preset)."""
 from __future__ import annotations
 
 from typing import Any
@@ -33,8 +33,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "train.actor_warmup": 1000,
         "train.train_every": 500,
         "train.train_steps": 50,
-        # The loop's only order until 2026-12-23, which the preset's results ran with: a phase
-        # due at an episode's end runs before the episode is in the replay.
+        # The order the preset's results ran with: a phase due at an episode's end runs before
+        # the episode is in the replay.
         "train.phase_after_episode": False,
         "train.batch_size": 16,
         "train.seq_len": 32,

@@ -27,8 +27,8 @@ def pytest_configure(config: pytest.Config) -> None:
     gl.select_gl_backend()
 
 
-# The files that take longest (`pytest -v -n 2 --dist loadfile --durations=0`, 2026-12-21: 160 s
-# down to 28 s each), longest first, the rest after them in their usual order. Under
+# The files that take longest (`pytest -v -n 2 --dist loadfile --durations=0` says which),
+# longest first, the rest after them in their usual order. Under
 # `--no-loadscope-reorder` (the README's test command) xdist hands files to its workers in this
 # order, so both workers end together instead of one running a long file alone at the end.
 # test_gpu_check comes well after test_agent_update: the kit's compile stage then finds the

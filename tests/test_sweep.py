@@ -216,8 +216,8 @@ def test_only_selects_runs_by_name_and_a_pattern_matching_nothing_is_an_error(tm
     assert result.returncode == 2 and "matches no run" in result.stderr and "Traceback" not in result.stderr
 
 
-def test_the_cpu_grids_are_the_study_of_issue_12(tmp_path):
-    """cpu-easy: section 2's check; cpu-compare: Table I at CPU scale; cpu-ablations: II and III."""
+def test_the_cpu_grids_hold_the_cpu_preset_studies(tmp_path):
+    """cpu-easy: the preset's learning check; cpu-compare: Table I at CPU scale; cpu-ablations: II and III."""
     easy = load_sweep(REPO / "sweeps" / "cpu-easy.toml", tmp_path)
     assert {(r.task, r.method, r.seed, r.steps) for r in easy.runs} == {
         (t, m, 0, 40_000) for t in ("cartpole-balance", "reacher-easy") for m in ("dreaming", "dreamer", "dreamer-nce")}
