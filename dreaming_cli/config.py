@@ -11,6 +11,7 @@ import dataclasses
 import difflib
 import functools
 import inspect
+import json
 import math
 import sys
 import typing
@@ -29,6 +30,14 @@ ABSENT_MEANS: dict[str, Any] = {"optim.update_order": "sequential", "train.phase
 """What a key reads as in a saved config written before the key existed, where that is not
 today's default: the behaviour the run had then (a key missing from this dict reads as its
 default, which for every other added key is the old behaviour)."""
+RETIRED: dict[str, tuple[Any, str]] = {
+    "train.random_until_actor": (
+        False, "uniform random actions until the actor trained; off in every preset and committed "
+               "run, it changed no result"),
+}
+"""Keys the code no longer has: the value that is today's behaviour, and what the key did. A saved
+config holding one at that value loads (the key is dropped); at another value it is refused, since
+this code cannot run what it asked for."""
 CONTRAST_DYNAMICS = ("linear", "shared")
 MAX_SEED = 2**31 - 1
 MAX_ENVS = 256
@@ -189,15 +198,6 @@ class TrainConfig:
     """Updates at the start of a run that train the world model and the value but not the
     actor (a deviation from Dreamer v1, which has no such wait: 0); the actor then acts on a
     model that has learned something, not on its first guesses."""
-    random_until_actor: bool = False
-    """Collect the episodes that start before the actor trains (the `actor_warmup`) with uniform
-    random actions, as the prefill does, instead of with the untrained actor. Dreamer v1's
-    initial actor (pre-tanh std 5) is bang-bang, 59% of its actions beyond ±0.99, and through a
-    warm-up that Dreamer v1 does not have it fills the replay with violent pushes. On
-    cartpole-balance this changed neither `dreamer`'s saturated start nor `dreamer-nce`'s score
-    (docs/results.md). False: the untrained actor collects (this project's behaviour until
-    2026-12-22). A deviation from Dreamer v1, which collects with its actor from the end of the
-    prefill, its actor training from the first update."""
     batch_size: int = 50
     """Sequences per batch (B)."""
     seq_len: int = 50
@@ -282,7 +282,20 @@ def _section(cfg: Config, dotted: str) -> tuple[Any, str]:
     return obj, leaf
 
 
+def drop_retired(flat: dict[str, Any]) -> dict[str, Any]:
+    """A flattened saved config without its retired keys (`RETIRED`); ConfigError where one asks
+    for a behaviour this code no longer has."""
+    for key, (value, what) in RETIRED.items():
+        if key in flat and flat[key] != value:
+            raise ConfigError(f"{key}={json.dumps(flat[key])} ({what}) was retired; a run made with "
+                              "it resumes only with the code that made it (its commit)")
+    return {k: v for k, v in flat.items() if k not in RETIRED}
+
+
 def _unknown_key(dotted: str) -> ConfigError:
+    if dotted in RETIRED:
+        return ConfigError(f"Config key '{dotted}' was retired ({RETIRED[dotted][1]}); "
+                           "every key: `dreaming config show`")
     keys = all_keys()
     close = difflib.get_close_matches(dotted, keys, n=3, cutoff=0.75)
     hint = f" Did you mean: {', '.join(close)}?" if close else ""
@@ -469,13 +482,13 @@ def from_dict(data: dict[str, Any]) -> Config:
                 if not dataclasses.is_dataclass(getattr(obj, str(key), None)):
                     raise _unknown_key(f"{prefix}{key}")
                 fill(getattr(obj, key), value, f"{prefix}{key}.")
-            else:
+            elif prefix + key not in RETIRED:
                 set_value(cfg, prefix + key, value)
 
     if not isinstance(data, dict):
         raise ConfigError(f"A config is a mapping of sections and keys, not a {type(data).__name__}")
 
-    saved = flatten(data)
+    saved = drop_retired(flatten(data))
     for key, value in ABSENT_MEANS.items():
         if key not in saved:
             set_value(cfg, key, value)

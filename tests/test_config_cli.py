@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
+import pytest
 from click.testing import CliRunner
 
 from dreaming_cli.cli import main
@@ -74,3 +76,24 @@ def test_every_preset_builds_and_changes_only_the_keys_it_names():
         changed = {key for key in defaults if built[key] != defaults[key]}
         assert changed <= set(values), (name, changed - set(values))
         assert all(built[key] == value for key, value in values.items()), name
+
+
+def test_a_retired_key_loads_at_todays_behaviour_and_is_refused_otherwise():
+    """train.random_until_actor is gone: committed configs hold it at false, which is what the
+    code does; true asked for a behaviour the code no longer has."""
+
+    from dreaming_cli.config import from_dict
+    from dreaming_cli.errors import ConfigError
+
+    saved = to_dict(build_config("cpu"))
+    saved["train"]["random_until_actor"] = False
+    assert from_dict(saved) == build_config("cpu")
+    saved["train"]["random_until_actor"] = True
+    with pytest.raises(ConfigError, match="random_until_actor=true .* was retired"):
+        from_dict(saved)
+    with pytest.raises(ConfigError, match="Config key 'train.random_until_actor' was retired"):
+        build_config("cpu", {"train.random_until_actor": "true"})
+    committed = Path(__file__).resolve().parents[1] / "results" / "connector" / "connector-insert" / "dreamer" / "seed0"
+    config = json.loads((committed / "config.json").read_text())
+    assert config["train"]["random_until_actor"] is False
+    assert from_dict(config).task == "connector-insert"

@@ -62,7 +62,7 @@ class DotEnv(dm_env.Environment):
 # Episodes of 20 agent steps = 40 counted env steps; phases of 2 updates from the second episode on.
 SCHEDULE = Schedule(
     steps=160, prefill=40, train_every=40, train_steps=2, phase_after_episode=True, pretrain=0, actor_warmup=0,
-    random_until_actor=False, probe_every=3, batch_size=3, seq_len=6, cover_edges=False,
+    probe_every=3, batch_size=3, seq_len=6, cover_edges=False,
     action_repeat=2, eval_every=80, eval_episodes=1, final_eval_episodes=2, checkpoint_every=40,
     time_limit=40)
 
@@ -159,12 +159,10 @@ def test_the_updates_sample_as_the_schedule_says(cfg, tmp_path, monkeypatch):
     assert not Schedule.from_config(build_config("paper")).cover_edges
 
 
-@pytest.mark.parametrize("random_until_actor", [False, True])
-def test_episodes_before_the_actor_trains_are_random_if_asked(cfg, tmp_path, monkeypatch,
-                                                             random_until_actor):
-    """`train.random_until_actor`: an episode that starts before the warm-up's end takes uniform
-    random actions throughout (the agent is never asked), later ones the exploring agent's."""
-    schedule = Schedule(**{**vars(SCHEDULE), "actor_warmup": 4, "random_until_actor": random_until_actor})
+def test_after_the_prefill_the_exploring_agent_collects_before_its_actor_trains(cfg, tmp_path, monkeypatch):
+    """Past the prefill every episode is the exploring agent's, the actor's warm-up included
+    (as in Dreamer v1, which has no warm-up but collects with its actor from the prefill on)."""
+    schedule = Schedule(**{**vars(SCHEDULE), "actor_warmup": 4})
     asked: list[int] = []  # the updates done when the exploring agent was asked for an action
     init = Trainer.__post_init__
 
@@ -182,12 +180,10 @@ def test_episodes_before_the_actor_trains_are_random_if_asked(cfg, tmp_path, mon
     monkeypatch.setattr(Trainer, "__post_init__", spying)
     counters, _ = run_loop(tmp_path, cfg, schedule)
     assert counters.finished and counters.updates == 8
-    # episodes at env steps 0 (prefill), 40 (0 updates done), 80 (4: the actor trains), 120
-    assert len(asked) == (40 if random_until_actor else 60)
-    assert (min(asked) >= 4) == random_until_actor
+    # episodes at env steps 0 (prefill), 40 (2 updates done: the actor not yet training), 80, 120
+    assert len(asked) == 60 and min(asked) == 2  # the first phase came at the prefill's end
     rows = read_metrics(tmp_path / "metrics.jsonl")
     assert all(np.isfinite(r["train/return"]) for r in rows[:4])
-    assert not build_config("paper").train.random_until_actor
 
 
 def test_the_schedule_counts_updates_of_the_run():

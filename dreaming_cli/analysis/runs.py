@@ -23,7 +23,7 @@ from typing import Any
 
 from dreaming_cli import provenance
 from dreaming_cli.agent.objectives import registry as objectives
-from dreaming_cli.config import ABSENT_MEANS, Config, flatten, to_dict
+from dreaming_cli.config import ABSENT_MEANS, RETIRED, Config, flatten, to_dict
 from dreaming_cli.errors import UserError
 from dreaming_cli.training.metrics import METRICS_FILE, read_metrics
 from dreaming_cli.training.run_dir import CONFIG_FILE, RunDir
@@ -192,7 +192,7 @@ def read_run(path: Path) -> RunRecord:
         config = json.loads(run.config.read_text())
         if not isinstance(config, dict):
             raise TypeError(f"a JSON {type(config).__name__}, not an object")
-        flat = flatten(config)
+        flat = {k: v for k, v in flatten(config).items() if k not in RETIRED}
         task, method, seed = str(flat["task"]), str(flat["objective.method"]), int(flat["seed"])
         prefill = int(flat.get("train.prefill", 0))
     except (OSError, ValueError, KeyError, TypeError, OverflowError) as exc:

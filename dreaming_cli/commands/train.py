@@ -14,7 +14,7 @@ import click
 from dreaming_cli.agent.objectives import registry as objectives
 from dreaming_cli.commands import SEED
 from dreaming_cli.config import (
-    ABSENT_MEANS, Config, build_config, flatten, from_dict, parse_overrides, to_dict,
+    ABSENT_MEANS, Config, build_config, drop_retired, flatten, from_dict, parse_overrides, to_dict,
 )
 from dreaming_cli.errors import ConfigError, UserError
 from dreaming_cli.presets import PRESETS
@@ -32,7 +32,7 @@ def _check_same_run(saved: dict, new: dict, run_root: Path) -> None:
     """A run directory resumes only the run it holds (up to MAY_CHANGE_ON_RESUME). A key its
     config.json lacks was added to the code after the run started, and reads as the behaviour
     the run had: its default (`train.envs`: 1) or its entry in ABSENT_MEANS."""
-    a, b = {**flatten(to_dict(Config())), **ABSENT_MEANS, **flatten(saved)}, flatten(new)
+    a, b = {**flatten(to_dict(Config())), **ABSENT_MEANS, **drop_retired(flatten(saved))}, flatten(new)
     differ = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in MAY_CHANGE_ON_RESUME)
     if differ:
         raise ConfigError(

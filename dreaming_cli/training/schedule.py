@@ -17,7 +17,6 @@ class Schedule:
     phase_after_episode: bool
     pretrain: int
     actor_warmup: int
-    random_until_actor: bool
     probe_every: int
     batch_size: int
     seq_len: int
@@ -37,7 +36,7 @@ class Schedule:
             steps=t.steps, prefill=t.prefill, train_every=t.train_every, train_steps=t.train_steps,
             phase_after_episode=t.phase_after_episode,
             pretrain=t.pretrain, actor_warmup=t.actor_warmup,
-            random_until_actor=t.random_until_actor, probe_every=cfg.objective.probe_every,
+            probe_every=cfg.objective.probe_every,
             batch_size=t.batch_size, seq_len=t.seq_len, cover_edges=t.cover_edges,
             action_repeat=cfg.env.action_repeat,
             eval_every=t.eval_every, eval_episodes=t.eval_episodes,
@@ -52,12 +51,6 @@ class Schedule:
     def trains_actor(self, update: int) -> bool:
         """Update `update` (the run's count, from 0) steps the actor: after the warm-up."""
         return update >= self.actor_warmup
-
-    def random_warmup_episode(self, updates: int) -> bool:
-        """An episode (or round of them) that starts after `updates` updates takes uniform random
-        actions throughout, past the prefill too: `random_until_actor` and the actor not yet
-        training."""
-        return self.random_until_actor and not self.trains_actor(updates)
 
     def trains_probe(self, update: int) -> bool:
         """Update `update` steps the probe decoder: every `probe_every`-th of the run's updates,

@@ -198,15 +198,14 @@ class Trainer:
         s, c = self.schedule, self.counters
         explore = agent_policy(self.agent, explore=True)
         low = -np.ones(self.action_dim, np.float32)
-        warmup_random = s.random_warmup_episode(c.updates)
 
         def policy(time_step, first):
-            if c.step < s.prefill or warmup_random:
+            if c.step < s.prefill:
                 return self.rng.uniform(low, -low).astype(np.float32)
             return explore(time_step, first)
 
         def on_step(time_step, action):
-            random = c.step < s.prefill or warmup_random  # what `policy` decided on
+            random = c.step < s.prefill  # what `policy` decided on
             c.step += s.action_repeat
             progress.advance(c.step, random=random)
             if not (s.phase_after_episode and time_step.last()):
@@ -231,16 +230,15 @@ class Trainer:
         explore = batch_agent_policy(self.agent, explore=True)
         first_step, started = c.step, time.perf_counter()
         ended_steps = c.step  # env steps of the episodes ended so far: no episode is under way
-        warmup_random = s.random_warmup_episode(c.updates)
 
         def policy(images: np.ndarray, first: bool) -> np.ndarray:
-            if c.step < s.prefill or warmup_random:
+            if c.step < s.prefill:
                 return self.rng.uniform(-1, 1, (len(images), self.action_dim)).astype(np.float32)
             return explore(images, first)
 
         def on_step(stepped: int, ended: list[EpisodeBuilder], over: bool) -> None:
             nonlocal ended_steps
-            random = c.step < s.prefill or warmup_random  # what `policy` decided on
+            random = c.step < s.prefill  # what `policy` decided on
             c.step += stepped * s.action_repeat
             progress.advance(c.step, random=random)
             fps = (c.step - first_step) / (time.perf_counter() - started)
