@@ -151,7 +151,13 @@ MEASURE_SEED_OFFSET = 20_000
 def cost_measurer(cfg: Config, device, action_dim: int):
     """What `Trainer.measure` calls before the first episode: on the CPU, a run with
     `timing.MEASURE_MIN_UPDATES` or more to go times two updates and a few env steps on an agent
-    and an env of its own, and prints what the whole of it will cost."""
+    and an env of its own, and prints what the whole of it will cost.
+
+    Why a second agent and env, not the run's own first updates: the estimate is for deciding
+    whether to start at all (a `paper` run on a CPU takes days), so it must come before the
+    prefill, which alone takes minutes to hours; and timing an update on the run's own agent
+    would step its weights and optimiser, and an env of its own would draw from its seeds, so the
+    run would no longer be the one its seed names. The throwaway pair costs a few seconds."""
     import dataclasses
 
     from dreaming_cli.agent.build import build_agent
