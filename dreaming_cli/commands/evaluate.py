@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from dreaming_cli.commands import SEED
+from dreaming_cli.config import EVAL_ACTIONS
 from dreaming_cli.errors import UserError
 
 
@@ -16,7 +17,7 @@ from dreaming_cli.errors import UserError
 @click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the evaluation env.")
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None, help="Also write the scores to this JSON file.")
 @click.option("--device", default="auto", show_default=True, help="cuda, cuda:N, cpu or auto.")
-@click.option("--action", type=click.Choice(["run", "mean", "sample-mode", "explore"]), default="run",
+@click.option("--action", type=click.Choice(["run", *EVAL_ACTIONS, "explore"]), default="run",
               show_default=True,
               help="The policy scored: the run's own `train.eval_action` (run); tanh of the actor's mean "
                    "(mean); Dreamer v1's likeliest of 100 draws (sample-mode); or the training episodes' "

@@ -14,7 +14,8 @@ import click
 from dreaming_cli.agent.objectives import registry as objectives
 from dreaming_cli.commands import SEED
 from dreaming_cli.config import (
-    ABSENT_MEANS, Config, build_config, drop_retired, flatten, from_dict, parse_overrides, to_dict,
+    ABSENT_MEANS, AUGMENTS, CONTRAST_DYNAMICS, Config, build_config, drop_retired, flatten, from_dict,
+    parse_overrides, to_dict,
 )
 from dreaming_cli.errors import ConfigError, UserError
 from dreaming_cli.presets import PRESETS
@@ -75,8 +76,8 @@ def _is_run_config(saved: dict) -> bool:
 @click.option("--preset", type=click.Choice(list(PRESETS)), default="paper", show_default=True, help="Named config preset.")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Override a config value, e.g. train.batch_size=16 (every key: `dreaming config show`). Repeatable.")
-@click.option("--contrast-dynamics", type=click.Choice(["linear", "shared"]), default=None, help="Ablation: dynamics inside J_NCE_k.")
-@click.option("--augment", type=click.Choice(["crop", "none", "jitter", "crop+jitter"]), default=None, help="Ablation: image augmentation.")
+@click.option("--contrast-dynamics", type=click.Choice(CONTRAST_DYNAMICS), default=None, help="Ablation: dynamics inside J_NCE_k.")
+@click.option("--augment", type=click.Choice(AUGMENTS), default=None, help="Ablation: image augmentation.")
 @click.option("--overshoot", type=int, default=None, help="Ablation: overshooting distance K.")
 @click.option("--logdir", type=click.Path(), default=None, callback=_logdir,
               help="Run directory (default runs/TASK/METHOD/seedS).")
