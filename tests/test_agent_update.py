@@ -7,6 +7,7 @@ import math
 import pytest
 import torch
 
+from dreaming_cli.agent import behavior
 from dreaming_cli.agent.agent import Agent, NonFiniteLossError
 from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.behavior import frozen
@@ -274,21 +275,50 @@ def test_the_probe_trains_exactly_when_the_schedule_says():
         assert changed == flag == ("loss/probe" in metrics)
 
 
+AMP_TOLERANCE = dict(rel=2e-2, abs=2e-3)
+"""Of each loss under `train.amp` against float32, one update from the same weights and batch:
+bf16 matmul inputs keep ~3 significant digits; the worst seen at the smoke preset is the actor
+loss, 1.0e-2 relative (8.6e-4 absolute), the world-model terms within 2e-3."""
+
+
 @pytest.mark.parametrize("method", ["dreaming", "dreamer", "dreamer-nce"])
-def test_bf16_autocast_update_on_cpu_stays_close_to_float32(method):
-    """`train.amp` on CPU: the same first-update losses within bf16 precision, every part stepped."""
+def test_bf16_autocast_keeps_returns_discounts_and_losses_float32(method, monkeypatch):
+    """`train.amp` (bf16 autocast) on the CPU, whose AVX512-BF16/AMX kernels run it natively
+    where present: γ reaches the λ-return exactly and every input and output of it is float32;
+    every world-model term, the actor's and the value's losses come out float32 and within
+    AMP_TOLERANCE of the float32 update; every part steps."""
+    seen = []
+    exact = behavior.lambda_return
+
+    def recording(reward, value, discount, bootstrap, lambda_):
+        returns = exact(reward, value, discount, bootstrap, lambda_)
+        seen.append((reward, value, discount, bootstrap, returns))
+        return returns
+
+    monkeypatch.setattr(behavior, "lambda_return", recording)
     cfg, agent = make({"objective.method": method})
     _, amp_agent = make({"objective.method": method, "train.amp": True})
+    amp_agent.load_state_dict(agent.state_dict())
     batch = smoke_batch(cfg)
     model, actor = snapshot(amp_agent.world_model), snapshot(amp_agent.behavior.actor)
+    with amp_agent._autocast():
+        terms = amp_agent.objective.loss(amp_agent.world_model, batch).metrics
+    assert {k: v.dtype for k, v in terms.items()} == {k: torch.float32 for k in terms}
+    seen.clear()
     torch.manual_seed(1)
     full = agent.update(batch)
     torch.manual_seed(1)
     half = amp_agent.update(batch)
     assert not same(model, amp_agent.world_model) and not same(actor, amp_agent.behavior.actor)
-    for key in ("loss/reward", "loss/model", "loss/actor"):
-        assert half[key].dtype == torch.float32 and torch.isfinite(half[key])
-        assert half[key].item() == pytest.approx(full[key].item(), rel=0.05, abs=0.05), key
+    assert len(seen) == 2
+    for tensor in seen[1]:
+        assert tensor.dtype == torch.float32
+    discount = seen[1][2]
+    assert torch.equal(discount, torch.full_like(discount, cfg.behavior.discount))
+    losses = [k for k in full if k.startswith("loss/")]
+    assert {"loss/model", "loss/reward", "loss/kl_0", "loss/actor", "loss/value"} <= set(losses)
+    for key in losses:
+        assert half[key].item() == pytest.approx(full[key].item(), **AMP_TOLERANCE), key
 
 
 def test_actor_warmup_update_leaves_the_actor_and_trains_the_rest():

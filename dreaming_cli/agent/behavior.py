@@ -117,9 +117,11 @@ class Behavior(nn.Module):
         """−mean discounted λ-return (scaled, and minus η·entropy, where those are on)."""
         states, actions, entropy = self.imagine(rssm, start)
         feat = states.feat
+        # float32 also under autocast (the heads return float32): γ itself, and the λ-return's
+        # sums, which bf16 would space 0.5 apart between 64 and 128 (docs/method.md §7).
         reward = reward_head(feat)
         value = self.value(feat)
-        discount = torch.full_like(reward, self.discount)
+        discount = torch.full_like(reward, self.discount, dtype=torch.float32)
         returns = lambda_return(reward[:-1], value[:-1], discount[:-1], value[-1], self.lambda_)
         weight = torch.cumprod(torch.cat([torch.ones_like(discount[:1]), discount[:-2]], 0), 0)
         metrics = {"imagine/action_abs": actions.detach().abs().mean(),

@@ -153,15 +153,23 @@ def mlp(in_dim: int, out_dim: int, *, units: int, layers: int) -> nn.Sequential:
 
 
 class ScalarHead(nn.Module):
-    """MLP whose output is the mean of a unit-variance Normal (reward and value heads)."""
+    """MLP whose output is the mean of a unit-variance Normal (reward and value heads).
+
+    The output is float32 also under bf16 autocast (`train.amp`): rewards and values feed the
+    λ-returns, whose discounts and sums bf16's 8-bit mantissa would round (docs/method.md §7)."""
 
     def __init__(self, in_dim: int, *, units: int, layers: int):
         super().__init__()
         self.net = mlp(in_dim, 1, units=units, layers=layers)
 
     def forward(self, feat: torch.Tensor) -> torch.Tensor:
-        return self.net(feat).squeeze(-1)
+        return self.net(feat).squeeze(-1).float()
 
+
+
+def full_precision(device: torch.device) -> torch.autocast:
+    """A block in which autocast (`train.amp`) is off: float32 stays float32."""
+    return torch.autocast(device.type, enabled=False)
 
 
 def unit_gaussian_nll(mean: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -183,7 +191,8 @@ class Actor(nn.Module):
         self.mean_scale = mean_scale
 
     def _params(self, feat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mean, std = self.net(feat).chunk(2, dim=-1)
+        """The Normal's mean and std, float32 also under autocast (log-densities, entropy)."""
+        mean, std = self.net(feat).float().chunk(2, dim=-1)
         mean = self.mean_scale * torch.tanh(mean / self.mean_scale)
         std = nn.functional.softplus(std + self.raw_init_std) + self.min_std
         return mean, std

@@ -11,7 +11,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from dreaming_cli.agent.networks import init_like_keras
+from dreaming_cli.agent.networks import full_precision, init_like_keras
 
 
 class State(NamedTuple):
@@ -70,15 +70,19 @@ class RSSM(nn.Module):
                      zeros(self.deter_size))
 
     def _gaussian(self, params: torch.Tensor, deter: torch.Tensor) -> State:
-        mean, std = params.chunk(2, -1)
+        """The state's Gaussian and its draw, float32 also under autocast (the KLs)."""
+        mean, std = params.float().chunk(2, -1)
         std = F.softplus(std) + self.min_std
         stoch = mean + std * torch.randn_like(std)
         return State(mean, std, stoch, deter)
 
     def img_step(self, prev: State, action: torch.Tensor) -> State:
-        """Prior p(s_t | h_t) with h_t = GRU(h_{t-1}, s_{t-1}, a_t)."""
+        """Prior p(s_t | h_t) with h_t = GRU(h_{t-1}, s_{t-1}, a_t). The GRU runs in float32
+        also under autocast, as CPU autocast leaves it (CUDA's would make it bf16): its state
+        is carried over 50 filter and 15 imagination steps."""
         x = F.elu(self.img_in(torch.cat([prev.stoch, action], -1)))
-        deter = self.cell(x, prev.deter)
+        with full_precision(x.device):
+            deter = self.cell(x.float(), prev.deter)
         return self._gaussian(self.img_dist(F.elu(self.img_out(deter))), deter)
 
     def obs_step(self, prev: State, action: torch.Tensor, embed: torch.Tensor) -> tuple[State, State]:

@@ -14,7 +14,7 @@ from torch.nn import functional as F
 
 from dreaming_cli.agent.augment import center_crop, color_jitter, random_crop
 from dreaming_cli.agent.batch import Batch
-from dreaming_cli.agent.networks import preprocess
+from dreaming_cli.agent.networks import full_precision, preprocess
 from dreaming_cli.agent.objectives.base import Objective
 from dreaming_cli.agent.objectives.terms import latent_overshooting, overshooting_kls
 from dreaming_cli.agent.rssm import State
@@ -45,8 +45,13 @@ class LinearDynamics(nn.Module):
 
 
 def contrastive_logits(preds: torch.Tensor, targets: torch.Tensor, critic: torch.Tensor) -> torch.Tensor:
-    """preds (T, N, Dz), targets (T, N, De), critic (Dz, De) -> logits (T, N, N) = z W eᵀ per anchor."""
-    return torch.matmul(preds @ critic, targets.transpose(-1, -2))
+    """preds (T, N, Dz), targets (T, N, De), critic (Dz, De) -> logits (T, N, N) = z W eᵀ per anchor.
+
+    float32 also under autocast (`train.amp`): bf16 logits of magnitude ~10 are spaced 1/16 apart,
+    as coarse as the differences the softmax tells positives from negatives by."""
+    with full_precision(preds.device):
+        preds, targets = preds.float(), targets.float()
+        return torch.matmul(preds @ critic, targets.transpose(-1, -2))
 
 
 def nce_per_k(logits: torch.Tensor, horizon: int) -> torch.Tensor:

@@ -73,4 +73,4 @@ def reward_nll(reward_head: nn.Module, post: State, reward: torch.Tensor) -> tor
 def image_nll(decoder: nn.Module, feat: torch.Tensor, images: torch.Tensor) -> torch.Tensor:
     """−log p(x | z) summed over pixels, mean over (B, L): the `dreamer` objective's image term
     and the probe decoder's loss."""
-    return unit_gaussian_nll(decoder(feat), images).sum(dim=(-3, -2, -1)).mean()
+    return unit_gaussian_nll(decoder(feat).float(), images).sum(dim=(-3, -2, -1)).mean()
