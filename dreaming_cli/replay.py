@@ -201,6 +201,30 @@ class Replay:
 
         Returns image (B, L, H, W, C) uint8, action (B, L, A), reward (B, L), discount (B, L).
         """
+        index = self._sequences(batch_size, length, rng, cover_edges=cover_edges)
+        assert self._flat is not None
+        return {key: flat.data[index] for key, flat in self._flat.items()}
+
+    def sample_into(
+        self, out: dict[str, np.ndarray], rng: np.random.Generator, *, cover_edges: bool = False,
+    ) -> None:
+        """`sample` written into preallocated arrays, one (B, L, ...) array per key wanted: the same
+        draws from `rng` and the same values, without allocating a batch."""
+        batch_size, length = next(iter(out.values())).shape[:2]
+        index = self._sequences(batch_size, length, rng, cover_edges=cover_edges)
+        assert self._flat is not None
+        for key, array in out.items():  # mode="clip": in bounds already, and unbuffered
+            np.take(self._flat[key].data, index, axis=0, out=array, mode="clip")
+
+    @property
+    def item_shapes(self) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+        """Per key, the (shape, dtype) of one step; empty before the first episode."""
+        return {key: (flat.item_shape, flat.dtype) for key, flat in (self._flat or {}).items()}
+
+    def _sequences(
+        self, batch_size: int, length: int, rng: np.random.Generator, *, cover_edges: bool,
+    ) -> np.ndarray:
+        """(B, L) indices into the flat arrays of B sequences drawn as `sample` says."""
         if length < 1 or batch_size < 1:
             raise ValueError(f"batch_size and length must be >= 1, got {batch_size} and {length}")
         lengths = np.asarray(self._lengths, np.int64)
@@ -220,9 +244,7 @@ class Replay:
         if cover_edges:
             offset = np.clip(offset - (length - 1), 0, valid[episode] - 1)
         starts = np.asarray(self._starts, np.int64)[episode] + offset
-        index = starts[:, None] + np.arange(length)
-        assert self._flat is not None
-        return {key: flat.data[index] for key, flat in self._flat.items()}
+        return starts[:, None] + np.arange(length)
 
     def episode(self, index: int) -> dict[str, np.ndarray]:
         """A copy of the `index`-th episode held (in load/insertion order)."""

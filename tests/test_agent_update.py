@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from dreaming_cli.agent import behavior
-from dreaming_cli.agent.agent import Agent, NonFiniteLossError
+from dreaming_cli.agent.agent import NonFiniteLossError, check_finite
 from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.behavior import frozen
 from dreaming_cli.agent.build import build_agent
@@ -227,26 +227,28 @@ def test_model_step_touches_only_the_model_optimiser():
     assert id(agent.objective.dynamics.w_z.weight) in owned
 
 
-def test_check_finite_names_the_culprit():
-    good = {"loss/a": torch.tensor(1.0), "loss/b": torch.tensor(-2.0)}
-    Agent._check_finite(good)
+def test_check_finite_names_the_culprits_of_the_first_bad_update():
+    """A phase's losses are checked at once: the terms named are those of the first update with a
+    NaN/inf (those after it stepped with it, and are NaN throughout); other metrics aren't losses."""
+    good = {"loss/a": torch.tensor(1.0), "loss/b": torch.tensor(-2.0), "grad/a": torch.tensor(float("inf"))}
+    check_finite([good, good])
+    check_finite([])
+    first = {**good, "loss/nce_2": torch.tensor(float("nan")), "loss/kl_1": torch.tensor(float("inf"))}
+    after = {k: torch.tensor(float("nan")) for k in good}
     with pytest.raises(NonFiniteLossError) as err:
-        Agent._check_finite({**good, "loss/nce_2": torch.tensor(float("nan")),
-                             "loss/kl_1": torch.tensor(float("inf"))})
+        check_finite([good, first, after])
     assert err.value.terms == ["loss/nce_2", "loss/kl_1"]
     assert "loss/nce_2" in str(err.value) and "loss/kl_1" in str(err.value)
-    assert "loss/a" not in err.value.terms
 
 
-def test_update_refuses_a_nan_loss_before_stepping():
+def test_an_update_with_a_nan_loss_is_named_by_its_phase_check():
     cfg, agent = make()
     batch = smoke_batch(cfg)
+    fine = agent.update(batch)
     batch.reward[0, 0] = float("nan")
-    before = snapshot(agent)
     with pytest.raises(NonFiniteLossError) as err:
-        agent.update(batch)
-    assert "loss/reward" in err.value.terms
-    assert same(before, agent)
+        check_finite([fine, agent.update(batch)])
+    assert "loss/reward" in err.value.terms and "loss/kl_0" not in err.value.terms
 
 
 def test_act_returns_bounded_actions_and_carries_state():

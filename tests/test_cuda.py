@@ -16,7 +16,10 @@ from dreaming_cli.agent.build import build_agent
 from dreaming_cli.config import build_config, to_dict
 from dreaming_cli.training.checkpoint import load_checkpoint, save_checkpoint
 from dreaming_cli.training.restore import restore_agent
+from dreaming_cli.replay import Replay
+from dreaming_cli.training.batches import BatchLoader
 from test_agent_update import ACTION_DIM, same, smoke_batch, snapshot
+from test_replay import make_episode
 
 pytestmark = pytest.mark.cuda
 METHODS = ["dreaming", "dreamer", "dreamer-nce"]
@@ -133,3 +136,19 @@ def test_cuda_draws_repeat_after_a_restore(tmp_path):
     assert len(states["cuda"]) == torch.cuda.device_count()
     restore_rng_states(states, np.random.default_rng(1), cuda=True)
     assert torch.equal(torch.randn(4, device="cuda"), want)
+
+
+def test_the_batch_loader_copies_from_pinned_buffers_in_turn(tmp_path):
+    replay = Replay(tmp_path / "episodes")
+    for i, steps in enumerate((12, 30, 9, 21)):
+        replay.add_episode(make_episode(i, steps))
+    loader = BatchLoader(replay, batch_size=5, seq_len=8, cover_edges=False, device=torch.device("cuda"))
+    ours, theirs = np.random.default_rng(4), np.random.default_rng(4)
+    for _ in range(5):
+        batch = loader.sample(ours)
+        want = replay.sample(5, 8, theirs)
+        assert batch.image.device.type == "cuda"
+        for key in ("image", "action", "reward"):
+            np.testing.assert_array_equal(getattr(batch, key).cpu().numpy(), want[key], err_msg=key)
+    assert len(loader._host) == 2
+    assert all(torch.from_numpy(host["image"]).is_pinned() for host in loader._host)

@@ -118,13 +118,13 @@ def test_a_phase_due_at_an_episodes_end_trains_on_that_episode(cfg, tmp_path, mo
     (the `cpu` preset's order), each runs before its episode's file: the first waits for the
     next episode's first step (the replay is empty at 40), and every later one lacks the newest."""
     replay_sizes: list[int] = []
-    sample = Replay.sample
+    sample = Replay.sample_into
 
     def recording(self, *args, **kwargs):
         replay_sizes.append(self.num_episodes)
         return sample(self, *args, **kwargs)
 
-    monkeypatch.setattr(Replay, "sample", recording)
+    monkeypatch.setattr(Replay, "sample_into", recording)
     counters, _ = run_loop(tmp_path, cfg, Schedule(**{**vars(SCHEDULE), "phase_after_episode": after}))
     assert counters.updates == 8 and replay_sizes[::2] == replay_sizes[1::2] == seen  # 2 updates a phase
     rows = read_metrics(tmp_path / "metrics.jsonl")
@@ -146,13 +146,13 @@ def test_a_resumed_run_keeps_the_probe_decoders_phase(cfg, tmp_path):
 def test_the_updates_sample_as_the_schedule_says(cfg, tmp_path, monkeypatch):
     """`train.cover_edges` reaches every batch the updates draw (the `cpu` preset has it on)."""
     asked: list[bool] = []
-    sample = Replay.sample
+    sample = Replay.sample_into
 
-    def recording(self, batch_size, length, rng, *, cover_edges=False):
+    def recording(self, out, rng, *, cover_edges=False):
         asked.append(cover_edges)
-        return sample(self, batch_size, length, rng, cover_edges=cover_edges)
+        return sample(self, out, rng, cover_edges=cover_edges)
 
-    monkeypatch.setattr(Replay, "sample", recording)
+    monkeypatch.setattr(Replay, "sample_into", recording)
     counters, _ = run_loop(tmp_path, cfg, Schedule(**{**vars(SCHEDULE), "cover_edges": True}))
     assert len(asked) == counters.updates == 8 and all(asked)
     assert Schedule.from_config(build_config("cpu")).cover_edges

@@ -30,6 +30,24 @@ class NonFiniteLossError(RuntimeError):
         self.terms = terms
 
 
+def check_finite(updates: list[dict[str, torch.Tensor]]) -> None:
+    """The loss terms (`loss/...`) of a phase of updates, checked with one device sync: raises
+    NonFiniteLossError naming the terms that were NaN/inf in the first update where any was.
+
+    An update does not check its own losses (that would make the host wait for the device twice
+    an update), so the updates after a bad one have stepped with it; the caller stops the run
+    before anything is saved, and the last good checkpoint stays as it was."""
+    if not updates:
+        return
+    terms = [[k for k in metrics if k.startswith("loss/")] for metrics in updates]
+    finite = [torch.isfinite(torch.stack([m[k] for k in keys])) for m, keys in zip(updates, terms)]
+    every = torch.stack([f.all() for f in finite])
+    if bool(every.all()):
+        return
+    first = int((~every).nonzero()[0, 0])
+    raise NonFiniteLossError([k for k, ok in zip(terms[first], finite[first].tolist()) if not ok])
+
+
 class PolicyState(NamedTuple):
     latent: State
     action: torch.Tensor
@@ -109,14 +127,6 @@ class Agent(nn.Module):
         self.optimizers[name].step()
         return norm
 
-    @staticmethod
-    def _check_finite(metrics: dict[str, torch.Tensor]) -> None:
-        """One device sync per call: refuse to step on a NaN/inf, and name the culprits."""
-        values = torch.stack([v.detach().float() for v in metrics.values()])
-        finite = torch.isfinite(values)
-        if not bool(finite.all()):
-            raise NonFiniteLossError([k for k, ok in zip(metrics, finite.tolist()) if not ok])
-
     def update(
         self, batch: Batch, *, train_actor: bool = True, train_probe: bool = True,
     ) -> dict[str, torch.Tensor]:
@@ -125,12 +135,15 @@ class Agent(nn.Module):
         but the value still learns; with `train_probe=False` the probe decoder is left out.
         With `update_order="joint"` (Dreamer v1's) the world model, actor and value step together
         at the end, so imagination sees the world model from before this update; with
-        "sequential" each steps as soon as its gradient is in."""
+        "sequential" each steps as soon as its gradient is in.
+
+        Nothing here waits for the device (no `.item()`, no check of the losses): the caller
+        checks a phase's losses at once (`check_finite`), so on CUDA the host queues the next
+        update while this one runs."""
         joint = self.update_order == "joint"
         step = self._backward if joint else self._step
         with self._autocast():
             model_loss, metrics, post, view = self.objective.loss(self.world_model, batch)
-        self._check_finite(metrics)
         metrics["grad/model"] = step("model", model_loss)
         if self.probe is not None and train_probe:
             with self._autocast():
@@ -145,7 +158,6 @@ class Agent(nn.Module):
         actor_loss, feat, returns, weight = imagined[:4]
         with self._autocast():
             value_loss = self.behavior.value_loss(feat, returns, weight)
-        self._check_finite({"loss/actor": actor_loss, "loss/value": value_loss})
         if train_actor:
             metrics["grad/actor"] = step("actor", actor_loss)
         metrics["grad/value"] = step("value", value_loss)

@@ -22,13 +22,13 @@ import numpy as np
 import torch
 from rich.console import Console
 
-from dreaming_cli.agent.agent import Agent, NonFiniteLossError
-from dreaming_cli.agent.batch import Batch
+from dreaming_cli.agent.agent import Agent, NonFiniteLossError, check_finite
 from dreaming_cli.envs.factory import robot_model
 from dreaming_cli.envs.parallel import BatchEnv, EnvSetFactory, EnvWorkers
 from dreaming_cli.errors import UserError
 from dreaming_cli.replay import Replay
 from dreaming_cli.training import cost
+from dreaming_cli.training.batches import BatchLoader
 from dreaming_cli.training.checkpoint import CheckpointDir, load_checkpoint, restore_rng_states, rng_states
 from dreaming_cli.training.episode import EpisodeBuilder, agent_policy, evaluate, run_episode
 from dreaming_cli.training.metrics import MetricsLogger
@@ -104,6 +104,9 @@ class Trainer:
         else:  # the envs are the workers', started by `run_training`
             self.action_dim, self.robot_model = self.agent.action_dim, None
         self.pending: dict[str, list[torch.Tensor]] = {}
+        s = self.schedule
+        self.batches = BatchLoader(self.replay, batch_size=s.batch_size, seq_len=s.seq_len,
+                                   cover_edges=s.cover_edges, device=self.agent.device)
         self.last = {"train/return": float("nan"), "eval/return": float("nan")}
 
     # ---- state ---------------------------------------------------------------------------
@@ -301,22 +304,28 @@ class Trainer:
         self.checkpoints.save(c.step, self.payload(), final=True)
 
     def _train_phase(self) -> tuple[int, float]:
-        """One phase of updates; (how many, seconds)."""
+        """One phase of updates; (how many, seconds). Each batch is sampled as soon as the update
+        before it is queued (on CUDA, while it runs); the batches are the replay's draws in the
+        same order as one sampled before each update. The phase's losses are checked at its end."""
         s, c = self.schedule, self.counters
         updates = s.phase_updates(c.updates)
         started = time.perf_counter()
-        for _ in range(updates):
-            data = self.replay.sample(s.batch_size, s.seq_len, self.rng, cover_edges=s.cover_edges)
-            try:
-                metrics = self.agent.update(
-                    Batch.from_numpy(data, self.agent.device),
-                    train_actor=s.trains_actor(c.updates), train_probe=s.trains_probe(c.updates))
-            except NonFiniteLossError as exc:
-                raise TrainingDiverged(
-                    f"Training diverged at env step {c.step}: {exc}. The last good "
-                    f"checkpoint was kept ({self.checkpoints.latest() or 'none written yet'})."
-                ) from exc
+        phase = []
+        batch = self.batches.sample(self.rng)
+        for i in range(updates):
+            phase.append(self.agent.update(
+                batch, train_actor=s.trains_actor(c.updates), train_probe=s.trains_probe(c.updates)))
             c.updates += 1
+            if i + 1 < updates:
+                batch = self.batches.sample(self.rng)
+        try:
+            check_finite(phase)
+        except NonFiniteLossError as exc:
+            raise TrainingDiverged(
+                f"Training diverged at env step {c.step}: {exc}. The last good "
+                f"checkpoint was kept ({self.checkpoints.latest() or 'none written yet'})."
+            ) from exc
+        for metrics in phase:
             for key, value in metrics.items():
                 self.pending.setdefault(key, []).append(value)
         elapsed = time.perf_counter() - started

@@ -6,6 +6,8 @@ predicts z'_{t,k}; a bilinear critic z'ᵀ W e scores it against all B·(K+1) ta
 """
 from __future__ import annotations
 
+import functools
+import operator
 from typing import TYPE_CHECKING
 
 import torch
@@ -140,7 +142,8 @@ class DreamingObjective(Objective):
         preds = stack_anchors(self.predictions(post, rollouts, batch.action), anchors)
         target = stack_anchors([targets[:, k:] for k in range(K + 1)], anchors)
         ce = nce_per_k(contrastive_logits(preds, target, self.critic), K)
-        loss = self.nce_scale * ce.sum() + self.kl_scale * sum(kl_losses, torch.zeros(()).to(ce))
+        kl = functools.reduce(operator.add, kl_losses) if kl_losses else ce.new_zeros(())
+        loss = self.nce_scale * ce.sum() + self.kl_scale * kl
         metrics = {f"loss/nce_{k}": ce[k] for k in range(K + 1)}
         metrics.update({f"loss/kl_{k}": raw for k, raw in enumerate(kl_raws, start=1)})
         return loss, metrics
