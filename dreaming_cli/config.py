@@ -239,6 +239,10 @@ class TrainConfig:
     compile: bool = False
     """torch.compile the RSSM's prior and posterior steps, the sequential part of every update.
     On this project's 2-core CPU it was slower (docs/performance.md); meant for CUDA."""
+    tf32: bool = True
+    """On CUDA: float32 matmuls and convolutions on TF32 tensor cores (10-bit mantissa inputs,
+    float32 accumulation; torch's `float32_matmul_precision` "high"). false: full float32
+    ("highest", and cuDNN without TF32). No effect on the CPU."""
 
 
 @dataclass

@@ -23,10 +23,20 @@ def resolve_device(name: str) -> torch.device:
     return device
 
 
-def configure_process(device: torch.device, *, threads: int, keep_freed_memory: bool) -> None:
-    """torch's intra-op threads (0: its default) and, on the CPU, the allocator setting of
-    `heap.retain_freed_memory`. Both are the whole process's: set once, by a command."""
+def configure_process(
+    device: torch.device, *, threads: int, keep_freed_memory: bool, tf32: bool = True,
+) -> None:
+    """torch's intra-op threads (0: its default); on the CPU, the allocator setting of
+    `heap.retain_freed_memory`; on CUDA, TF32 (`train.tf32`) and cuDNN's autotuner (the update's
+    shapes are the same every time, so the fastest kernels are picked once). All of them the
+    whole process's: set once, by a command."""
     if threads:
         torch.set_num_threads(threads)
     if keep_freed_memory and device.type == "cpu":
         retain_freed_memory()
+    if device.type == "cuda":
+        # CUDA's own switches: torch.set_float32_matmul_precision would set oneDNN's CPU
+        # matmuls to TF32 as well.
+        torch.backends.cuda.matmul.allow_tf32 = tf32
+        torch.backends.cudnn.allow_tf32 = tf32
+        torch.backends.cudnn.benchmark = True

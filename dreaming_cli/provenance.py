@@ -86,6 +86,8 @@ def gl_renderer() -> dict[str, Any]:
     does. An error string where no context could be made."""
     backend = os.environ.get("MUJOCO_GL")
     out: dict[str, Any] = {"backend": backend}
+    if backend == "egl":  # which EGL device dm_control renders on: None, the first that works
+        out["egl_device_id"] = os.environ.get("MUJOCO_EGL_DEVICE_ID")
     try:
         import mujoco
 

@@ -154,3 +154,34 @@ def test_looking_up_or_building_a_task_first_still_renders(name):
         assert env.reset().observation["image"].std() > 0
     """)
     assert result.returncode == 0, result.stderr
+
+
+def test_the_egl_device_is_the_one_that_is_the_cuda_device():
+    """`--device cuda:N` renders on GPU N: the EGL device whose EGL_CUDA_DEVICE_NV is N, wherever
+    it sits in EGL's list (Mesa's devices have no CUDA ordinal)."""
+    assert gl.egl_device_for(1, [None, 0, 1]) == 2
+    assert gl.egl_device_for(0, [1, 0]) == 1
+    assert gl.egl_device_for(2, [0, 1, None]) is None
+    assert gl.egl_device_for(0, []) is None
+
+
+def test_following_the_cuda_device_keeps_the_users_choice_and_other_backends(monkeypatch):
+    monkeypatch.setattr(gl, "cuda_ordinals_of_egl_devices", lambda: [None, 0, 1])
+    monkeypatch.setattr(os, "environ", {**os.environ, "MUJOCO_GL": "egl"})  # this test's own
+    os.environ.pop("MUJOCO_EGL_DEVICE_ID", None)
+    assert gl.follow_cuda_device(1) == "2" and os.environ["MUJOCO_EGL_DEVICE_ID"] == "2"
+    os.environ["MUJOCO_EGL_DEVICE_ID"] = "0"  # the user's, kept
+    assert gl.follow_cuda_device(1) is None and os.environ["MUJOCO_EGL_DEVICE_ID"] == "0"
+    del os.environ["MUJOCO_EGL_DEVICE_ID"]
+    assert gl.follow_cuda_device(5) is None and "MUJOCO_EGL_DEVICE_ID" not in os.environ
+    os.environ["MUJOCO_GL"] = "osmesa"
+    assert gl.follow_cuda_device(1) is None and "MUJOCO_EGL_DEVICE_ID" not in os.environ
+
+
+def test_this_machines_egl_devices_are_listed():
+    """The real query on this machine's libEGL: one entry per device, an int or None each."""
+    ordinals = gl.cuda_ordinals_of_egl_devices()
+    assert all(o is None or (isinstance(o, int) and o >= 0) for o in ordinals)
+    if gl.probe_egl():
+        assert ordinals
+

@@ -58,7 +58,7 @@ class Agent(nn.Module):
         self, *, world_model: WorldModel, objective: Objective, behavior: Behavior,
         probe: Decoder | None, model_lr: float, actor_lr: float, value_lr: float,
         probe_lr: float, eps: float, grad_clip: float, expl_noise: float, amp: bool = False,
-        eval_action: str = "mean", update_order: str = "joint",
+        eval_action: str = "mean", update_order: str = "joint", fused_adam: bool = False,
     ):
         super().__init__()
         self.world_model, self.objective, self.behavior, self.probe = (
@@ -66,7 +66,10 @@ class Agent(nn.Module):
         self.grad_clip, self.expl_noise, self.amp = grad_clip, expl_noise, amp
         self.eval_action, self.update_order = eval_action, update_order
         model_params = list(world_model.parameters()) + list(objective.parameters())
-        adam = lambda params, lr: torch.optim.Adam(params, lr=lr, eps=eps)  # noqa: E731
+        # Fused Adam (one kernel for all of a group's parameters) on CUDA; on the CPU, torch's
+        # default (foreach) Adam, what every CPU result trained with.
+        fused = True if fused_adam else None
+        adam = lambda params, lr: torch.optim.Adam(params, lr=lr, eps=eps, fused=fused)  # noqa: E731
         self.optimizers = {
             "model": adam(model_params, model_lr),
             "actor": adam(behavior.actor.parameters(), actor_lr),

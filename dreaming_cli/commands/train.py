@@ -119,7 +119,7 @@ def built_trainer(cfg: Config, run: RunDir) -> Iterator[Trainer]:
 
     from dreaming_cli.agent.build import build_agent
     from dreaming_cli.device import configure_process, resolve_device
-    from dreaming_cli.envs import registry
+    from dreaming_cli.envs import gl, registry
     from dreaming_cli.envs.from_config import env_factory
     from dreaming_cli.replay import Replay
     from dreaming_cli.training.checkpoint import CheckpointDir
@@ -128,8 +128,10 @@ def built_trainer(cfg: Config, run: RunDir) -> Iterator[Trainer]:
     from dreaming_cli.training.trainer import Trainer
 
     device = resolve_device(cfg.device)
+    if device.type == "cuda":  # before any env renders, so the env workers inherit it too
+        gl.follow_cuda_device(device.index if device.index is not None else torch.cuda.current_device())
     configure_process(device, threads=cfg.train.threads,
-                      keep_freed_memory=cfg.train.retain_freed_memory)
+                      keep_freed_memory=cfg.train.retain_freed_memory, tf32=cfg.train.tf32)
     torch.manual_seed(cfg.seed)
     action_dim = registry.resolve(cfg.task).action_dim
     agent = build_agent(cfg, action_dim=action_dim, device=device)

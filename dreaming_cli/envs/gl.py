@@ -21,6 +21,7 @@ import sys
 from dreaming_cli.errors import GLUnavailableError
 
 _EGL_PLATFORM_DEVICE_EXT = 0x313F
+_EGL_CUDA_DEVICE_NV = 0x323A
 _OSMESA_RGBA = 0x1908
 
 # What to install, by backend, on Debian/Ubuntu.
@@ -36,31 +37,82 @@ def _load(*sonames: str) -> ctypes.CDLL | None:
     return None
 
 
-def probe_egl() -> bool:
-    """True when a headless EGL display initialises on some device (as dm_control's EGL
-    renderer does it: eglQueryDevicesEXT + eglGetPlatformDisplayEXT) and desktop GL loads."""
+def _egl_devices() -> tuple[ctypes.CDLL, list[int]] | None:
+    """libEGL and its devices (eglQueryDevicesEXT, dm_control's list and order); None without."""
     egl = _load("libEGL.so.1", "libEGL.so")
-    if egl is None or _load("libOpenGL.so.0", "libGL.so.1") is None:
-        return False
+    if egl is None:
+        return None
     get_proc = egl.eglGetProcAddress
     get_proc.restype, get_proc.argtypes = ctypes.c_void_p, [ctypes.c_char_p]
     query_ptr = get_proc(b"eglQueryDevicesEXT")
-    display_ptr = get_proc(b"eglGetPlatformDisplayEXT")
-    if not query_ptr or not display_ptr:
-        return False
+    if not query_ptr:
+        return None
     query_devices = ctypes.CFUNCTYPE(
         ctypes.c_uint, ctypes.c_int, ctypes.POINTER(ctypes.c_void_p), ctypes.POINTER(ctypes.c_int)
     )(query_ptr)
+    devices = (ctypes.c_void_p * 16)()
+    count = ctypes.c_int(0)
+    if not query_devices(16, devices, ctypes.byref(count)):
+        return None
+    return egl, list(devices[: count.value])
+
+
+def cuda_ordinals_of_egl_devices() -> list[int | None]:
+    """For each EGL device in dm_control's order, the CUDA device it is (NVIDIA's
+    EGL_CUDA_DEVICE_NV attribute), or None (Mesa's devices, or a driver without the attribute)."""
+    found = _egl_devices()
+    if found is None:
+        return []
+    egl, devices = found
+    get_proc = egl.eglGetProcAddress
+    attrib_ptr = get_proc(b"eglQueryDeviceAttribEXT")
+    if not attrib_ptr:
+        return [None] * len(devices)
+    query_attrib = ctypes.CFUNCTYPE(
+        ctypes.c_uint, ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(ctypes.c_ssize_t))(attrib_ptr)
+    ordinals: list[int | None] = []
+    for device in devices:
+        value = ctypes.c_ssize_t(-1)
+        ordinals.append(int(value.value) if query_attrib(device, _EGL_CUDA_DEVICE_NV, ctypes.byref(value)) else None)
+    return ordinals
+
+
+def egl_device_for(cuda_index: int, ordinals: list[int | None]) -> int | None:
+    """The position in dm_control's EGL device list of CUDA device `cuda_index`, from each EGL
+    device's CUDA ordinal; None where no EGL device says it is that GPU."""
+    return ordinals.index(cuda_index) if cuda_index in ordinals else None
+
+
+def follow_cuda_device(index: int) -> str | None:
+    """Render on the GPU that trains: set `MUJOCO_EGL_DEVICE_ID` to the EGL device of CUDA device
+    `index`, for this process and the env workers it starts, before dm_control's first render.
+    Left alone where the user set it, where the backend is not EGL, or where no EGL device is
+    that GPU (dm_control then takes the first device that initialises). Returns the value set."""
+    if os.environ.get("MUJOCO_GL") != "egl" or "MUJOCO_EGL_DEVICE_ID" in os.environ:
+        return None
+    device = egl_device_for(index, cuda_ordinals_of_egl_devices())
+    if device is None:
+        return None
+    os.environ["MUJOCO_EGL_DEVICE_ID"] = str(device)
+    return str(device)
+
+
+def probe_egl() -> bool:
+    """True when a headless EGL display initialises on some device (as dm_control's EGL
+    renderer does it: eglQueryDevicesEXT + eglGetPlatformDisplayEXT) and desktop GL loads."""
+    found = _egl_devices()
+    if found is None or _load("libOpenGL.so.0", "libGL.so.1") is None:
+        return False
+    egl, devices = found
+    display_ptr = egl.eglGetProcAddress(b"eglGetPlatformDisplayEXT")
+    if not display_ptr:
+        return False
     platform_display = ctypes.CFUNCTYPE(
         ctypes.c_void_p, ctypes.c_uint, ctypes.c_void_p, ctypes.c_void_p
     )(display_ptr)
     egl.eglInitialize.restype = ctypes.c_uint
     egl.eglInitialize.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
-    devices = (ctypes.c_void_p * 16)()
-    count = ctypes.c_int(0)
-    if not query_devices(16, devices, ctypes.byref(count)):
-        return False
-    for device in devices[: count.value]:
+    for device in devices:
         display = platform_display(_EGL_PLATFORM_DEVICE_EXT, device, None)
         # No eglTerminate: the device display is shared process-wide, and terminating it
         # would break dm_control's contexts if its renderer is already up.
