@@ -56,7 +56,9 @@ def time_update(
     """Median seconds of `agent.update`, and of its world-model and behaviour parts.
 
     `retain` is `train.retain_freed_memory`, on by default in training on the CPU; it changes
-    the whole process's allocator, so compare it on and off in separate processes.
+    the whole process's allocator, so compare it on and off in separate processes. With
+    `train.graph` (CUDA) the replays are timed, after each graph's warm-up and capture, and the
+    parts are not split (a graph is one launch): world_model_s and behavior_s are None.
     """
     if retain and device == "cpu":
         retain_freed_memory()
@@ -64,6 +66,13 @@ def time_update(
                                        device=device, probe=probe, action_dim=action_dim,
                                        overrides={"train.amp": amp, **(overrides or {})})
     totals, model_parts, faults = [], [], []
+    update = agent.update
+    if cfg.train.graph:
+        from dreaming_cli.agent.graph import WARMUP, GraphedUpdate
+
+        update = GraphedUpdate(agent)
+        # every (train_probe) the timed updates take is past its eager warm-up and capture
+        warmup = max(warmup, (WARMUP + 1) * cfg.objective.probe_every)
     original_backward = agent._backward
 
     def timed_backward(name, loss):
@@ -80,20 +89,21 @@ def time_update(
         _sync(device)
         faults_before = minor_faults()
         start = time.perf_counter()
-        agent.update(data, train_probe=i % cfg.objective.probe_every == 0)  # as training does
+        update(data, train_probe=i % cfg.objective.probe_every == 0)  # as training does
         _sync(device)
         if i >= warmup:
             totals.append(time.perf_counter() - start)
             faults.append(minor_faults() - faults_before)
     model_parts = model_parts[warmup:]
-    total, model = statistics.median(totals), statistics.median(model_parts)
+    total = statistics.median(totals)
+    model = statistics.median(model_parts) if model_parts else None
     return {
         "method": method, "preset": preset, "batch": batch, "length": length, "device": device,
         "probe": probe, "amp": amp, "retain_freed_memory": retain, "overrides": overrides or {},
         "repeats": repeats, "warmup": warmup, "update_s": total, "update_mean_s": statistics.mean(totals),
         "update_min_s": min(totals),
         "world_model_s": model,
-        "behavior_s": total - model, "peak_rss_gb": peak_rss_gb(),
+        "behavior_s": None if model is None else total - model, "peak_rss_gb": peak_rss_gb(),
         "page_faults_per_update": statistics.median(faults),
         "threads": torch.get_num_threads(),
     }

@@ -239,6 +239,11 @@ class TrainConfig:
     compile: bool = False
     """torch.compile the RSSM's prior and posterior steps, the sequential part of every update.
     On this project's 2-core CPU it was slower (docs/performance.md); meant for CUDA."""
+    graph: bool = False
+    """CUDA only: replay each update as one captured CUDA graph (forward, backward, clipping and
+    Adam; `agent/graph.py`), one launch instead of ~8k operators (`benchmarks/dispatch_count.py`).
+    The crops then draw their origins on the device. Off until a GPU measurement says otherwise;
+    refused on the CPU, and with `train.compile`."""
     tf32: bool = True
     """On CUDA: float32 matmuls and convolutions on TF32 tensor cores (10-bit mantissa inputs,
     float32 accumulation; torch's `float32_matmul_precision` "high"). false: full float32
@@ -421,6 +426,9 @@ def validate(cfg: Config) -> None:
         (cfg.model.image_size == task_suite.IMAGE_SIZE,
          f"model.image_size must be {task_suite.IMAGE_SIZE} (the conv stack of docs/method.md §2)"),
         (is_device_name(cfg.device), DEVICE_HINT.format(cfg.device)),
+        (not (cfg.train.graph and cfg.train.compile),
+         "train.graph and train.compile exclude each other: the graph replays the whole update, "
+         "compiled steps included; pick one"),
     ]
     sizes = {f.name: getattr(cfg.model, f.name) for f in dataclasses.fields(cfg.model) if f.type in (int, "int")}
     checks += [(value > 0, f"model.{name} must be positive, got {value}") for name, value in sizes.items()]

@@ -1,6 +1,7 @@
 """The image preprocessors of docs/method.md §3.1: random crops, centre crop, colour jitter."""
 from __future__ import annotations
 
+import pytest
 import torch
 
 from dreaming_cli.agent.augment import center_crop, color_jitter, random_crop
@@ -40,10 +41,13 @@ def test_crop_is_an_exact_sub_window_inside_the_image():
             assert len(matches) == 1
 
 
-def test_one_origin_per_sequence_by_default():
+@pytest.mark.parametrize("on_device", [False, True])
+def test_one_origin_per_sequence_by_default(on_device):
+    """Slices at origins drawn on the host, or (`on_device`, what `train.graph` draws) one gather
+    at origins drawn on the images' device: the same windows either way."""
     torch.manual_seed(2)
     images = coded_images(5, 6)
-    crops = random_crop(images, SIZE)
+    crops = random_crop(images, SIZE, on_device=on_device)
     top, left = origins(crops)
     assert torch.all((top >= 0) & (top <= PAD) & (left >= 0) & (left <= PAD))
     assert torch.all(top == top[:, :1]) and torch.all(left == left[:, :1])

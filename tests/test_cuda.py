@@ -152,3 +152,29 @@ def test_the_batch_loader_copies_from_pinned_buffers_in_turn(tmp_path):
             np.testing.assert_array_equal(getattr(batch, key).cpu().numpy(), want[key], err_msg=key)
     assert len(loader._host) == 2
     assert all(torch.from_numpy(host["image"]).is_pinned() for host in loader._host)
+
+
+def test_the_graphed_update_trains_as_the_eager_one_does():
+    """`train.graph`: each (train_actor, train_probe) runs WARMUP eager updates, is captured, then
+    replayed. From the same weights, seeds and batches the replays give the eager update's losses
+    (the graph draws from the CUDA generator as eager does), and every replay reads its new batch
+    and draws new crops (the origins are device draws under `train.graph`)."""
+    from dreaming_cli.agent.graph import WARMUP, GraphedUpdate
+
+    cfg, eager = cuda_agent({"train.graph": True})
+    _, graphed = cuda_agent({"train.graph": True})
+    assert graphed.objective.device_crops and graphed.capturable
+    update = GraphedUpdate(graphed)
+    batches = [on_cuda(smoke_batch(cfg, seed=i)) for i in range(WARMUP + 3)]
+    seen = []
+    for i, batch in enumerate(batches):
+        before = snapshot(graphed.world_model)
+        torch.manual_seed(10 + i)
+        want = eager.update(batch)
+        torch.manual_seed(10 + i)
+        got = update(batch)
+        assert not same(before, graphed.world_model), i
+        for key in ("loss/model", "loss/reward", "loss/kl_0", "loss/actor", "loss/value"):
+            assert got[key].item() == pytest.approx(want[key].item(), rel=1e-3, abs=1e-4), (i, key)
+        seen.append(got["loss/model"].item())
+    assert list(update.graphs) == [(True, True)] and len(set(seen)) == len(seen)

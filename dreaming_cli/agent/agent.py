@@ -59,17 +59,22 @@ class Agent(nn.Module):
         probe: Decoder | None, model_lr: float, actor_lr: float, value_lr: float,
         probe_lr: float, eps: float, grad_clip: float, expl_noise: float, amp: bool = False,
         eval_action: str = "mean", update_order: str = "joint", fused_adam: bool = False,
+        capturable: bool = False,
     ):
         super().__init__()
         self.world_model, self.objective, self.behavior, self.probe = (
             world_model, objective, behavior, probe)
         self.grad_clip, self.expl_noise, self.amp = grad_clip, expl_noise, amp
         self.eval_action, self.update_order = eval_action, update_order
+        self.capturable = capturable
+        """The update may be captured as a CUDA graph (`train.graph`, agent/graph.py): Adam keeps
+        its step counts on the device, autocast keeps no cache of cast weights."""
         model_params = list(world_model.parameters()) + list(objective.parameters())
         # Fused Adam (one kernel for all of a group's parameters) on CUDA; on the CPU, torch's
         # default (foreach) Adam, what every CPU result trained with.
         fused = True if fused_adam else None
-        adam = lambda params, lr: torch.optim.Adam(params, lr=lr, eps=eps, fused=fused)  # noqa: E731
+        adam = lambda params, lr: torch.optim.Adam(  # noqa: E731
+            params, lr=lr, eps=eps, fused=fused, capturable=capturable)
         self.optimizers = {
             "model": adam(model_params, model_lr),
             "actor": adam(behavior.actor.parameters(), actor_lr),
@@ -114,7 +119,7 @@ class Agent(nn.Module):
         bf16 instructions: AMX (2×, Sapphire Rapids) or AVX512-BF16 (1.4× on a Zen 4-class EPYC);
         without them oneDNN emulates bf16, far slower (docs/performance.md)."""
         if self.amp:
-            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+            return torch.autocast(self.device.type, dtype=torch.bfloat16, cache_enabled=not self.capturable)
         return contextlib.nullcontext()
 
     def _backward(self, name: str, loss: torch.Tensor) -> torch.Tensor:

@@ -18,20 +18,26 @@ def _gather_crop(images: torch.Tensor, top: torch.Tensor, left: torch.Tensor, si
     return images[b, t, rows, cols]
 
 
-def random_crop(images: torch.Tensor, size: int, *, per_frame: bool = False) -> torch.Tensor:
+def random_crop(
+    images: torch.Tensor, size: int, *, per_frame: bool = False, on_device: bool = False,
+) -> torch.Tensor:
     """Random size×size crops, one origin per sequence (or per frame), uniform over the image
     (docs/method.md §8.1).
 
     The origins are drawn on the host, from torch's CPU generator, whatever the images' device:
     the slices below take them as Python ints, which on CUDA would otherwise wait for the device
-    (the draws on the CPU are the ones a CPU run always made)."""
+    (the draws on the CPU are the ones a CPU run always made). `on_device`: drawn from the images'
+    device's generator and cut with one gather instead, nothing on the host (a CUDA graph,
+    `train.graph`, replays device draws afresh but would freeze host ones)."""
     batch, length, height, width = images.shape[:4]
     shape = (batch, length) if per_frame else (batch, 1)
-    top = torch.randint(0, height - size + 1, shape)
-    left = torch.randint(0, width - size + 1, shape)
-    if per_frame:
+    where = images.device if on_device else "cpu"
+    top = torch.randint(0, height - size + 1, shape, device=where)
+    left = torch.randint(0, width - size + 1, shape, device=where)
+    if per_frame or on_device:
         device = images.device
-        return _gather_crop(images, top.to(device, non_blocking=True), left.to(device, non_blocking=True), size)
+        top, left = (x.expand(batch, length).to(device, non_blocking=True) for x in (top, left))
+        return _gather_crop(images, top, left, size)
     # One window per sequence: B strided slices, much faster on the CPU than a (B·L·S·S)-element
     # gather (docs/performance.md).
     return torch.stack([

@@ -36,5 +36,6 @@ def build_agent(cfg: Config, *, action_dim: int, device: torch.device | str) -> 
         model_lr=opt.model_lr, actor_lr=opt.actor_lr, value_lr=opt.value_lr,
         probe_lr=opt.probe_lr, eps=opt.eps, grad_clip=opt.grad_clip,
         expl_noise=cfg.train.expl_noise, amp=cfg.train.amp, eval_action=cfg.train.eval_action,
-        update_order=opt.update_order, fused_adam=torch.device(device).type == "cuda")
+        update_order=opt.update_order, fused_adam=torch.device(device).type == "cuda",
+        capturable=cfg.train.graph)
     return agent.to(device)

@@ -98,7 +98,9 @@ def train(task, method, steps, seed, preset, overrides, contrast_dynamics, augme
     gl.select_gl_backend()  # the checks that write nothing come before the first write
     from dreaming_cli.device import resolve_device
 
-    resolve_device(cfg.device)
+    if cfg.train.graph and resolve_device(cfg.device).type != "cuda":
+        raise ConfigError("train.graph replays each update as a CUDA graph and needs a CUDA device; "
+                          f"this run's is {resolve_device(cfg.device)}")
     if run.config.exists() and not run.has_progress() and not _is_run_config(_saved_config(run)):
         raise ConfigError(f"{run.config} is not a dreaming run's config, and a run would write over it; "
                           "pass another --logdir")
@@ -141,7 +143,7 @@ def built_trainer(cfg: Config, run: RunDir) -> Iterator[Trainer]:
             agent=agent, make_env=env_factory(cfg), envs=cfg.train.envs,
             replay=Replay(run.episodes, action_dim=action_dim),
             checkpoints=CheckpointDir(run.checkpoints, keep=cfg.train.keep_checkpoints or None),
-            logger=logger, schedule=Schedule.from_config(cfg), seed=cfg.seed,
+            logger=logger, schedule=Schedule.from_config(cfg), seed=cfg.seed, graph=cfg.train.graph,
             metadata={"config": to_dict(cfg), "action_dim": action_dim},
             measure=cost_measurer(cfg, device, action_dim))
 

@@ -90,6 +90,8 @@ class Trainer:
     make_envs: EnvSetFactory | None = None
     """(training seeds, evaluation seeds) -> the envs of `envs` > 1; None: one worker process per
     env pair (`envs.parallel.EnvWorkers`) over `make_env`, which must then pickle."""
+    graph: bool = False
+    """Replay the updates as captured CUDA graphs (`train.graph`, agent/graph.py)."""
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng(self.seed)
@@ -105,6 +107,11 @@ class Trainer:
             self.action_dim, self.robot_model = self.agent.action_dim, None
         self.pending: dict[str, list[torch.Tensor]] = {}
         s = self.schedule
+        self.update = self.agent.update
+        if self.graph:
+            from dreaming_cli.agent.graph import GraphedUpdate
+
+            self.update = GraphedUpdate(self.agent)
         self.batches = BatchLoader(self.replay, batch_size=s.batch_size, seq_len=s.seq_len,
                                    cover_edges=s.cover_edges, device=self.agent.device)
         self.last = {"train/return": float("nan"), "eval/return": float("nan")}
@@ -313,7 +320,7 @@ class Trainer:
         phase = []
         batch = self.batches.sample(self.rng)
         for i in range(updates):
-            phase.append(self.agent.update(
+            phase.append(self.update(
                 batch, train_actor=s.trains_actor(c.updates), train_probe=s.trains_probe(c.updates)))
             c.updates += 1
             if i + 1 < updates:

@@ -78,7 +78,8 @@ class DreamingObjective(Objective):
     def __init__(
         self, *, feat_dim: int, embed_dim: int, action_dim: int, image_size: int,
         overshoot: int = 3, contrast_dynamics: str = "linear", augment: str = "crop",
-        per_frame_crop: bool = False, jitter_strength: float = 0.2, kl_shift: int = 0,
+        per_frame_crop: bool = False, device_crops: bool = False, jitter_strength: float = 0.2,
+        kl_shift: int = 0,
         free_nats: float = 3.0,
         kl_scale: float = 1.0, nce_scale: float = 1.0, reward_scale: float = 1.0,
         kl_balance: float = 0.0,
@@ -90,6 +91,7 @@ class DreamingObjective(Objective):
         self.crop = "crop" in augment
         self.jitter = jitter_strength if "jitter" in augment else 0.0
         self.per_frame_crop = per_frame_crop
+        self.device_crops = device_crops  # origins drawn on the device: `train.graph` (agent/graph.py)
         self.nce_scale = nce_scale
         self.critic = nn.Parameter(torch.empty(feat_dim, embed_dim))
         nn.init.xavier_uniform_(self.critic)
@@ -101,13 +103,15 @@ class DreamingObjective(Objective):
         return cls(
             feat_dim=world_model.feat_dim, embed_dim=world_model.encoder.out_dim,
             action_dim=action_dim, overshoot=o.overshoot, contrast_dynamics=o.contrast_dynamics,
-            augment=o.augment, per_frame_crop=o.per_frame_crop, kl_shift=o.kl_shift,
+            augment=o.augment, per_frame_crop=o.per_frame_crop, device_crops=cfg.train.graph,
+            kl_shift=o.kl_shift,
             jitter_strength=o.jitter_strength, nce_scale=o.nce_scale, **cls.common_kwargs(cfg))
 
     def _view(self, images: torch.Tensor) -> torch.Tensor:
         """One preprocessor: its own random crop (and jitter); independent on every call."""
         if self.crop:
-            images = random_crop(images, self.image_size, per_frame=self.per_frame_crop)
+            images = random_crop(images, self.image_size, per_frame=self.per_frame_crop,
+                                 on_device=self.device_crops)
         x = preprocess(center_crop(images, self.image_size))
         return color_jitter(x, self.jitter) if self.jitter else x
 
