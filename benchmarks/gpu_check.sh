@@ -1,17 +1,28 @@
 #!/usr/bin/env bash
-# The GPU kit (benchmarks/gpu_check.py) on a bare GPU machine, in one command:
+# The GPU kit (benchmarks/gpu_check.py) on a bare GPU machine, in one command of at most 5 minutes:
 #
-#   benchmarks/gpu_check.sh [--steps 20000] [--envs 1 4] [--out FILE] ...   # FILE: $OUT/gpu_check.json
+#   bash benchmarks/gpu_check.sh [--budget S] [--envs 4 1] [--out FILE] ...   # FILE: $OUT/gpu_check.json
 #
-# The machine's image has torch but neither MuJoCo nor dm_control, and reaches no registry:
-# `benchmarks/gpu_wheels.sh`, run beforehand where pip and apt work, puts their wheels in .whl/
-# (and EGL's libraries in .gl/); this script installs them and this project into a folder of
-# their own, then runs the kit from outside the source tree, so that the installed package (with
-# its tasks and assets) is the one imported. Arguments go to benchmarks/gpu_check.py.
+# 1. The preflight's torch part (benchmarks/preflight.py), before anything is installed, under a
+#    30 s timeout: no CUDA, a GPU matmul or cuDNN that fails -> one line, exit status 1.
+# 2. The machine's image has torch but neither MuJoCo nor dm_control, and reaches no registry:
+#    `benchmarks/gpu_wheels.sh`, run beforehand where pip and apt work, puts their wheels in .whl/
+#    (and EGL's libraries in .gl/); they and this project are installed into a folder of their own.
+# 3. The kit, from outside the source tree (so that the installed package, with its tasks and
+#    assets, is the one imported): its whole preflight (imports, the renderer) and its stages,
+#    within what is left of the 5 minutes (--budget). Other arguments go to benchmarks/gpu_check.py.
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 site="${DREAMING_SITE:-/tmp/dreaming-site}"
 python="${PYTHON:-python3}"
+device="${DEVICE:-cuda}"
+total=290  # seconds for everything this script does
+code=0
+timeout 30 "$python" "$repo/benchmarks/preflight.py" --part torch --device "$device" || code=$?
+if [ "$code" -eq 124 ]; then
+  echo "gpu_check: preflight failed: its torch part took over 30 s" >&2
+fi
+if [ "$code" -ne 0 ]; then exit 1; fi
 if [ -d "$repo/.gl" ]; then  # EGL's loader libraries, where the image lacks them
   for f in "$repo"/.gl/*.deb; do dpkg -x "$f" /; done
   ldconfig
@@ -29,17 +40,19 @@ fi
 # --out as the caller meant it: relative to where they are, by default $OUT/gpu_check.json (the
 # device tool's folder that comes back) or ./gpu_check.json; the kit runs in a folder of its own.
 caller="$PWD"
-args=() out=""
+args=() out="" budget=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --out) out="$2"; shift 2 ;;
     --out=*) out="${1#--out=}"; shift ;;
+    --budget) budget="$2"; shift 2 ;;
+    --budget=*) budget="${1#--budget=}"; shift ;;
     *) args+=("$1"); shift ;;
   esac
 done
 out="${out:-${OUT:-$caller}/gpu_check.json}"
 case "$out" in /*) ;; *) out="$caller/$out" ;; esac
+budget="${budget:-$((total - SECONDS))}"
 work="$(mktemp -d)"
 cd "$work"  # not the repository: its dreaming_cli/ would shadow the installed one
-"$python" -c "import torch, mujoco, dm_control, dreaming_cli.tasks; print('torch', torch.__version__, 'cuda', torch.cuda.is_available(), 'mujoco', mujoco.__version__)"
-exec "$python" -m benchmarks.gpu_check ${args[@]+"${args[@]}"} --out "$out"
+exec "$python" -m benchmarks.gpu_check --device "$device" --budget "$budget" ${args[@]+"${args[@]}"} --out "$out"

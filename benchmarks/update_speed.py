@@ -15,10 +15,11 @@ from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.build import build_agent
 from dreaming_cli.agent.objectives import registry as objectives
 from dreaming_cli.config import build_config, parse_overrides
+from dreaming_cli.device import configure_process
 from dreaming_cli.heap import retain_freed_memory
 
 ACTION_DIM = 6
-"""The synthetic batch's action size (the GPU kit's dry run and tests/test_agent_update.py share it)."""
+"""The synthetic batch's action size (tests/test_agent_update.py's compile test uses it too)."""
 
 
 def synthetic_batch(batch: int, length: int, size: int, action_dim: int, device: str) -> Batch:
@@ -65,6 +66,8 @@ def time_update(
     cfg, agent, data = benchmark_agent(method, preset=preset, batch=batch, length=length,
                                        device=device, probe=probe, action_dim=action_dim,
                                        overrides={"train.amp": amp, **(overrides or {})})
+    if device.startswith("cuda"):  # TF32 and cuDNN's autotuner, as `dreaming train` sets them
+        configure_process(agent.device, threads=0, keep_freed_memory=False, tf32=cfg.train.tf32)
     totals, model_parts, faults = [], [], []
     update = agent.update
     if cfg.train.graph:
@@ -99,7 +102,8 @@ def time_update(
     model = statistics.median(model_parts) if model_parts else None
     return {
         "method": method, "preset": preset, "batch": batch, "length": length, "device": device,
-        "probe": probe, "amp": amp, "retain_freed_memory": retain, "overrides": overrides or {},
+        "probe": probe, "amp": amp, "tf32": cfg.train.tf32 and device.startswith("cuda"),
+        "graph": cfg.train.graph, "retain_freed_memory": retain, "overrides": overrides or {},
         "repeats": repeats, "warmup": warmup, "update_s": total, "update_mean_s": statistics.mean(totals),
         "update_min_s": min(totals),
         "world_model_s": model,

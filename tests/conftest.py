@@ -31,8 +31,6 @@ def pytest_configure(config: pytest.Config) -> None:
 # down to 28 s each), longest first, the rest after them in their usual order. Under
 # `--no-loadscope-reorder` (the README's test command) xdist hands files to its workers in this
 # order, so both workers end together instead of one running a long file alone at the end.
-# test_gpu_check comes well after test_agent_update: the kit's compile stage then finds the
-# compile test's graphs in inductor's cache.
 LONGEST_FILES_FIRST = (
     "test_train_cli.py", "test_sweep.py", "test_agent_update.py", "test_crash_resume.py",
     "test_bad_input.py", "test_envs.py", "test_parallel.py", "test_gpu_check.py",

@@ -337,9 +337,7 @@ def test_actor_warmup_update_leaves_the_actor_and_trains_the_rest():
 
 def test_compiled_rssm_steps_give_the_eager_update():
     """`train.compile`: the same losses as eager from the same weights and seed (the compiled
-    steps draw eager's noise). The GPU kit's dry run (tests/test_gpu_check.py) compiles these
-    same graphs (smoke sizes, update_speed's action dims), so it finds them in inductor's
-    cache when it runs after this test, as tests/conftest.py orders the files."""
+    steps draw eager's noise)."""
     cfg, eager = make(action_dim=KIT_ACTION_DIM)
     _, compiled = make({"train.compile": True}, action_dim=KIT_ACTION_DIM)
     assert set(eager.state_dict()) == set(compiled.state_dict())

@@ -106,6 +106,8 @@ class Trainer:
         else:  # the envs are the workers', started by `run_training`
             self.action_dim, self.robot_model = self.agent.action_dim, None
         self.pending: dict[str, list[torch.Tensor]] = {}
+        self.clock = time.perf_counter()
+        """When this process's training started: episode rows say the seconds since (`perf/elapsed_s`)."""
         s = self.schedule
         self.update = self.agent.update
         if self.graph:
@@ -151,6 +153,7 @@ class Trainer:
         """Train to the schedule's `steps`, resuming what the checkpoints and the replay hold.
         The caller holds the run's lock (`RunDir.lock`), so no other process writes meanwhile."""
         s, c = self.schedule, self.counters
+        self.clock = time.perf_counter()
         latest = self.checkpoints.latest()
         if latest is not None:
             self.restore(latest)
@@ -276,13 +279,16 @@ class Trainer:
 
     def _episode_done(self, episode: EpisodeBuilder, step: int, fps: float, progress: Progress) -> None:
         """An episode ended, at `step` env steps of ended episodes: its metrics row (with an
-        evaluation if one is due at it), then its file."""
+        evaluation if one is due at it), then its file. The row's `perf/elapsed_s` (seconds of
+        this process's training so far) gives steady rates between rows, without the start-up
+        (`benchmarks/end_to_end.steady_rate`)."""
         s, c = self.schedule, self.counters
         c.episodes += 1
         self.last["train/return"] = episode.score
         row = {"train/return": episode.score, "train/length": episode.length * s.action_repeat,
                "train/episodes": c.episodes, "replay/steps": self.replay.num_steps + episode.length,
-               "perf/fps": fps, "train/updates": c.updates}
+               "perf/fps": fps, "perf/elapsed_s": time.perf_counter() - self.clock,
+               "train/updates": c.updates}
         row.update(self._flush_pending())
         if step >= c.next_eval:
             row.update(self._evaluate(s.eval_episodes, progress))
