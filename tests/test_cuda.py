@@ -44,7 +44,7 @@ def test_a_training_step_on_cuda(method):
 
 
 def on_cuda(batch: Batch) -> Batch:
-    return Batch(*(x.to("cuda") for x in (batch.image, batch.action, batch.reward)))
+    return Batch(*(x.to("cuda") for x in batch.tensors()))
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -150,8 +150,7 @@ def test_the_batch_loader_copies_from_pinned_buffers_in_turn(tmp_path):
         assert batch.image.device.type == "cuda"
         for key in ("image", "action", "reward"):
             np.testing.assert_array_equal(getattr(batch, key).cpu().numpy(), want[key], err_msg=key)
-    assert len(loader._host) == 2
-    assert all(torch.from_numpy(host["image"]).is_pinned() for host in loader._host)
+    assert len(loader.host) == 2 and all(x.is_pinned() for host in loader.host for x in host.tensors())
 
 
 def test_the_graphed_update_trains_as_the_eager_one_does():

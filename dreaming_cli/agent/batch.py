@@ -14,6 +14,9 @@ class Batch:
     action: torch.Tensor  # float (B, L, A)
     reward: torch.Tensor  # float (B, L)
 
+    def tensors(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.image, self.action, self.reward
+
     @classmethod
     def from_numpy(cls, data: dict, device: torch.device | str) -> "Batch":
         return cls(

@@ -118,7 +118,7 @@ class Behavior(nn.Module):
         states, actions, entropy = self.imagine(rssm, start)
         feat = states.feat
         # float32 also under autocast (the heads return float32): γ itself, and the λ-return's
-        # sums, which bf16 would space 0.5 apart between 64 and 128 (docs/method.md §7).
+        # sums, which bf16 would space 0.5 apart between 64 and 128 (docs/method.md §9).
         reward = reward_head(feat)
         value = self.value(feat)
         discount = torch.full_like(reward, self.discount, dtype=torch.float32)

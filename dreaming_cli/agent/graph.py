@@ -39,8 +39,8 @@ class GraphedUpdate:
     def __call__(self, batch: Batch, *, train_actor: bool = True, train_probe: bool = True) -> dict[str, torch.Tensor]:
         key = (train_actor, train_probe)
         if self.static is None:
-            self.static = Batch(*(torch.empty_like(x) for x in (batch.image, batch.action, batch.reward)))
-        for buffer, x in zip(self.static, (batch.image, batch.action, batch.reward)):
+            self.static = Batch(*(torch.empty_like(x) for x in batch.tensors()))
+        for buffer, x in zip(self.static.tensors(), batch.tensors()):
             buffer.copy_(x, non_blocking=True)
         if key in self.graphs:
             graph, outputs = self.graphs[key]

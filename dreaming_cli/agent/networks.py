@@ -156,7 +156,7 @@ class ScalarHead(nn.Module):
     """MLP whose output is the mean of a unit-variance Normal (reward and value heads).
 
     The output is float32 also under bf16 autocast (`train.amp`): rewards and values feed the
-    λ-returns, whose discounts and sums bf16's 8-bit mantissa would round (docs/method.md §7)."""
+    λ-returns, whose discounts and sums bf16's 8-bit mantissa would round (docs/method.md §9)."""
 
     def __init__(self, in_dim: int, *, units: int, layers: int):
         super().__init__()

@@ -24,7 +24,8 @@ class BatchLoader:
                  device: torch.device):
         self.replay, self.shape, self.cover_edges = replay, (batch_size, seq_len), cover_edges
         self.device = device
-        self._host: list[dict[str, np.ndarray]] = []
+        self.host: list[Batch] = []
+        """The host buffers: one set on the CPU (the batch itself), two pinned sets on CUDA."""
         self._copied: list[torch.cuda.Event | None] = []
         self._device: Batch | None = None
         self._turn = 0
@@ -33,30 +34,29 @@ class BatchLoader:
         pinned = self.device.type == "cuda"
         shapes = self.replay.item_shapes
         for _ in range(2 if pinned else 1):
-            self._host.append({
-                key: torch.empty((*self.shape, *shapes[key][0]), dtype=_torch_dtype(shapes[key][1]),
-                                 pin_memory=pinned).numpy()
-                for key in KEYS})
+            self.host.append(Batch(*(
+                torch.empty((*self.shape, *shapes[key][0]), dtype=_torch_dtype(shapes[key][1]), pin_memory=pinned)
+                for key in KEYS)))
             self._copied.append(None)
         if pinned:
-            self._device = Batch(*(torch.empty(self._host[0][key].shape, device=self.device,
-                                               dtype=_torch_dtype(self._host[0][key].dtype)) for key in KEYS))
+            self._device = Batch(*(torch.empty_like(x, device=self.device) for x in self.host[0].tensors()))
 
     def sample(self, rng: np.random.Generator) -> Batch:
-        if not self._host:
+        if not self.host:
             self._allocate()
-        host, copied = self._host[self._turn], self._copied[self._turn]
+        host, copied = self.host[self._turn], self._copied[self._turn]
         if copied is not None:
             copied.synchronize()  # that copy left long ago: the wait is for the copy alone
-        self.replay.sample_into(host, rng, cover_edges=self.cover_edges)
+        self.replay.sample_into(dict(zip(KEYS, (x.numpy() for x in host.tensors()))), rng,
+                                cover_edges=self.cover_edges)
         if self._device is None:
-            return Batch(*(torch.from_numpy(host[key]) for key in KEYS))
-        for key, buffer in zip(KEYS, self._device):
-            buffer.copy_(torch.from_numpy(host[key]), non_blocking=True)
+            return host
+        for buffer, x in zip(self._device.tensors(), host.tensors()):
+            buffer.copy_(x, non_blocking=True)
         event = torch.cuda.Event()
         event.record()
         self._copied[self._turn] = event
-        self._turn = (self._turn + 1) % len(self._host)
+        self._turn = (self._turn + 1) % len(self.host)
         return self._device
 
 
