@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from dreaming_cli.agent import behavior
 from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.build import build_agent
 from dreaming_cli.config import build_config, to_dict
@@ -18,7 +19,7 @@ from dreaming_cli.training.checkpoint import load_checkpoint, save_checkpoint
 from dreaming_cli.training.restore import restore_agent
 from dreaming_cli.replay import Replay
 from dreaming_cli.training.batches import BatchLoader
-from test_agent_update import ACTION_DIM, same, smoke_batch, snapshot
+from test_agent_update import ACTION_DIM, AMP_TOLERANCE, same, smoke_batch, snapshot
 from test_replay import make_episode
 
 pytestmark = pytest.mark.cuda
@@ -48,17 +49,27 @@ def on_cuda(batch: Batch) -> Batch:
 
 
 @pytest.mark.parametrize("method", METHODS)
-def test_bf16_autocast_on_cuda_stays_close_to_float32(method):
+def test_bf16_autocast_on_cuda_keeps_the_returns_float32(method, monkeypatch):
+    """As on the CPU (tests/test_agent_update.py), where CUDA's autocast also casts the GRU: γ
+    reaches the λ-return exactly, its inputs and outputs are float32, and each loss is within
+    AMP_TOLERANCE of the float32 update from the same weights and batch."""
+    seen = []
+    exact = behavior.lambda_return
+    monkeypatch.setattr(behavior, "lambda_return", lambda *args: seen.append(args) or exact(*args))
     cfg, full_agent = cuda_agent({"objective.method": method})
     _, amp_agent = cuda_agent({"objective.method": method, "train.amp": True})
+    amp_agent.load_state_dict(full_agent.state_dict())
     batch = on_cuda(smoke_batch(cfg))
     torch.manual_seed(1)
     full = full_agent.update(batch)
     torch.manual_seed(1)
     half = amp_agent.update(batch)
-    for key in ("loss/reward", "loss/model", "loss/actor"):
+    reward, value, discount, bootstrap, _ = seen[-1]
+    assert all(x.dtype == torch.float32 for x in (reward, value, discount, bootstrap))
+    assert torch.equal(discount, torch.full_like(discount, cfg.behavior.discount))
+    for key in (k for k in full if k.startswith("loss/")):
         assert half[key].dtype == torch.float32 and torch.isfinite(half[key])
-        assert half[key].item() == pytest.approx(full[key].item(), rel=0.05, abs=0.05), key
+        assert half[key].item() == pytest.approx(full[key].item(), **AMP_TOLERANCE), key
 
 
 def test_a_checkpoint_written_on_cuda_loads_on_the_cpu_and_back(tmp_path):

@@ -114,10 +114,10 @@ class Agent(nn.Module):
 
     # ---- learning -----------------------------------------------------------------------
     def _autocast(self):
-        """bf16 autocast of the update's matmuls and convolutions when `amp` is on; losses,
-        distributions and the optimiser stay float32. On CPU it pays only where the cores have
-        bf16 instructions: AMX (2×, Sapphire Rapids) or AVX512-BF16 (1.4× on a Zen 4-class EPYC);
-        without them oneDNN emulates bf16, far slower (docs/performance.md)."""
+        """bf16 autocast of the update's matmuls and convolutions when `amp` is on; what is
+        carried or summed stays float32 (docs/method.md §9), as do the optimisers. On CPU it pays
+        only where the cores have bf16 instructions, AMX or AVX512-BF16; without them oneDNN
+        emulates bf16, far slower (docs/performance.md, speeds measured before §9's rules)."""
         if self.amp:
             return torch.autocast(self.device.type, dtype=torch.bfloat16, cache_enabled=not self.capturable)
         return contextlib.nullcontext()
