@@ -15,10 +15,11 @@ from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.build import build_agent
 from dreaming_cli.agent.objectives import registry as objectives
 from dreaming_cli.config import build_config, parse_overrides
+from dreaming_cli.device import configure_process
 from dreaming_cli.heap import retain_freed_memory
 
 ACTION_DIM = 6
-"""The synthetic batch's action size (the GPU kit's dry run and tests/test_agent_update.py share it)."""
+"""The synthetic batch's action size (tests/test_agent_update.py's compile test uses it too)."""
 
 
 def synthetic_batch(batch: int, length: int, size: int, action_dim: int, device: str) -> Batch:
@@ -56,14 +57,25 @@ def time_update(
     """Median seconds of `agent.update`, and of its world-model and behaviour parts.
 
     `retain` is `train.retain_freed_memory`, on by default in training on the CPU; it changes
-    the whole process's allocator, so compare it on and off in separate processes.
+    the whole process's allocator, so compare it on and off in separate processes. With
+    `train.graph` (CUDA) the replays are timed, after each graph's warm-up and capture, and the
+    parts are not split (a graph is one launch): world_model_s and behavior_s are None.
     """
     if retain and device == "cpu":
         retain_freed_memory()
     cfg, agent, data = benchmark_agent(method, preset=preset, batch=batch, length=length,
                                        device=device, probe=probe, action_dim=action_dim,
                                        overrides={"train.amp": amp, **(overrides or {})})
+    if device.startswith("cuda"):  # TF32 and cuDNN's autotuner, as `dreaming train` sets them
+        configure_process(agent.device, threads=0, keep_freed_memory=False, tf32=cfg.train.tf32)
     totals, model_parts, faults = [], [], []
+    update = agent.update
+    if cfg.train.graph:
+        from dreaming_cli.agent.graph import WARMUP, GraphedUpdate
+
+        update = GraphedUpdate(agent)
+        # every (train_probe) the timed updates take is past its eager warm-up and capture
+        warmup = max(warmup, (WARMUP + 1) * cfg.objective.probe_every)
     original_backward = agent._backward
 
     def timed_backward(name, loss):
@@ -80,20 +92,22 @@ def time_update(
         _sync(device)
         faults_before = minor_faults()
         start = time.perf_counter()
-        agent.update(data, train_probe=i % cfg.objective.probe_every == 0)  # as training does
+        update(data, train_probe=i % cfg.objective.probe_every == 0)  # as training does
         _sync(device)
         if i >= warmup:
             totals.append(time.perf_counter() - start)
             faults.append(minor_faults() - faults_before)
     model_parts = model_parts[warmup:]
-    total, model = statistics.median(totals), statistics.median(model_parts)
+    total = statistics.median(totals)
+    model = statistics.median(model_parts) if model_parts else None
     return {
         "method": method, "preset": preset, "batch": batch, "length": length, "device": device,
-        "probe": probe, "amp": amp, "retain_freed_memory": retain, "overrides": overrides or {},
+        "probe": probe, "amp": amp, "tf32": cfg.train.tf32 and device.startswith("cuda"),
+        "graph": cfg.train.graph, "retain_freed_memory": retain, "overrides": overrides or {},
         "repeats": repeats, "warmup": warmup, "update_s": total, "update_mean_s": statistics.mean(totals),
         "update_min_s": min(totals),
         "world_model_s": model,
-        "behavior_s": total - model, "peak_rss_gb": peak_rss_gb(),
+        "behavior_s": None if model is None else total - model, "peak_rss_gb": peak_rss_gb(),
         "page_faults_per_update": statistics.median(faults),
         "threads": torch.get_num_threads(),
     }

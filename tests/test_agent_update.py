@@ -7,7 +7,8 @@ import math
 import pytest
 import torch
 
-from dreaming_cli.agent.agent import Agent, NonFiniteLossError
+from dreaming_cli.agent import behavior
+from dreaming_cli.agent.agent import NonFiniteLossError, check_finite
 from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.behavior import frozen
 from dreaming_cli.agent.build import build_agent
@@ -226,26 +227,28 @@ def test_model_step_touches_only_the_model_optimiser():
     assert id(agent.objective.dynamics.w_z.weight) in owned
 
 
-def test_check_finite_names_the_culprit():
-    good = {"loss/a": torch.tensor(1.0), "loss/b": torch.tensor(-2.0)}
-    Agent._check_finite(good)
+def test_check_finite_names_the_culprits_of_the_first_bad_update():
+    """A phase's losses are checked at once: the terms named are those of the first update with a
+    NaN/inf (those after it stepped with it, and are NaN throughout); other metrics aren't losses."""
+    good = {"loss/a": torch.tensor(1.0), "loss/b": torch.tensor(-2.0), "grad/a": torch.tensor(float("inf"))}
+    check_finite([good, good])
+    check_finite([])
+    first = {**good, "loss/nce_2": torch.tensor(float("nan")), "loss/kl_1": torch.tensor(float("inf"))}
+    after = {k: torch.tensor(float("nan")) for k in good}
     with pytest.raises(NonFiniteLossError) as err:
-        Agent._check_finite({**good, "loss/nce_2": torch.tensor(float("nan")),
-                             "loss/kl_1": torch.tensor(float("inf"))})
+        check_finite([good, first, after])
     assert err.value.terms == ["loss/nce_2", "loss/kl_1"]
     assert "loss/nce_2" in str(err.value) and "loss/kl_1" in str(err.value)
-    assert "loss/a" not in err.value.terms
 
 
-def test_update_refuses_a_nan_loss_before_stepping():
+def test_an_update_with_a_nan_loss_is_named_by_its_phase_check():
     cfg, agent = make()
     batch = smoke_batch(cfg)
+    fine = agent.update(batch)
     batch.reward[0, 0] = float("nan")
-    before = snapshot(agent)
     with pytest.raises(NonFiniteLossError) as err:
-        agent.update(batch)
-    assert "loss/reward" in err.value.terms
-    assert same(before, agent)
+        check_finite([fine, agent.update(batch)])
+    assert "loss/reward" in err.value.terms and "loss/kl_0" not in err.value.terms
 
 
 def test_act_returns_bounded_actions_and_carries_state():
@@ -274,21 +277,50 @@ def test_the_probe_trains_exactly_when_the_schedule_says():
         assert changed == flag == ("loss/probe" in metrics)
 
 
+AMP_TOLERANCE = dict(rel=2e-2, abs=2e-3)
+"""Of each loss under `train.amp` against float32, one update from the same weights and batch:
+bf16 matmul inputs keep ~3 significant digits; the worst seen at the smoke preset is the actor
+loss, 1.0e-2 relative (8.6e-4 absolute), the world-model terms within 2e-3."""
+
+
 @pytest.mark.parametrize("method", ["dreaming", "dreamer", "dreamer-nce"])
-def test_bf16_autocast_update_on_cpu_stays_close_to_float32(method):
-    """`train.amp` on CPU: the same first-update losses within bf16 precision, every part stepped."""
+def test_bf16_autocast_keeps_returns_discounts_and_losses_float32(method, monkeypatch):
+    """`train.amp` (bf16 autocast) on the CPU, whose AVX512-BF16/AMX kernels run it natively
+    where present: γ reaches the λ-return exactly and every input and output of it is float32;
+    every world-model term, the actor's and the value's losses come out float32 and within
+    AMP_TOLERANCE of the float32 update; every part steps."""
+    seen = []
+    exact = behavior.lambda_return
+
+    def recording(reward, value, discount, bootstrap, lambda_):
+        returns = exact(reward, value, discount, bootstrap, lambda_)
+        seen.append((reward, value, discount, bootstrap, returns))
+        return returns
+
+    monkeypatch.setattr(behavior, "lambda_return", recording)
     cfg, agent = make({"objective.method": method})
     _, amp_agent = make({"objective.method": method, "train.amp": True})
+    amp_agent.load_state_dict(agent.state_dict())
     batch = smoke_batch(cfg)
     model, actor = snapshot(amp_agent.world_model), snapshot(amp_agent.behavior.actor)
+    with amp_agent._autocast():
+        terms = amp_agent.objective.loss(amp_agent.world_model, batch).metrics
+    assert {k: v.dtype for k, v in terms.items()} == {k: torch.float32 for k in terms}
+    seen.clear()
     torch.manual_seed(1)
     full = agent.update(batch)
     torch.manual_seed(1)
     half = amp_agent.update(batch)
     assert not same(model, amp_agent.world_model) and not same(actor, amp_agent.behavior.actor)
-    for key in ("loss/reward", "loss/model", "loss/actor"):
-        assert half[key].dtype == torch.float32 and torch.isfinite(half[key])
-        assert half[key].item() == pytest.approx(full[key].item(), rel=0.05, abs=0.05), key
+    assert len(seen) == 2
+    for tensor in seen[1]:
+        assert tensor.dtype == torch.float32
+    discount = seen[1][2]
+    assert torch.equal(discount, torch.full_like(discount, cfg.behavior.discount))
+    losses = [k for k in full if k.startswith("loss/")]
+    assert {"loss/model", "loss/reward", "loss/kl_0", "loss/actor", "loss/value"} <= set(losses)
+    for key in losses:
+        assert half[key].item() == pytest.approx(full[key].item(), **AMP_TOLERANCE), key
 
 
 def test_actor_warmup_update_leaves_the_actor_and_trains_the_rest():
@@ -305,9 +337,7 @@ def test_actor_warmup_update_leaves_the_actor_and_trains_the_rest():
 
 def test_compiled_rssm_steps_give_the_eager_update():
     """`train.compile`: the same losses as eager from the same weights and seed (the compiled
-    steps draw eager's noise). The GPU kit's dry run (tests/test_gpu_check.py) compiles these
-    same graphs (smoke sizes, update_speed's action dims), so it finds them in inductor's
-    cache when it runs after this test, as tests/conftest.py orders the files."""
+    steps draw eager's noise)."""
     cfg, eager = make(action_dim=KIT_ACTION_DIM)
     _, compiled = make({"train.compile": True}, action_dim=KIT_ACTION_DIM)
     assert set(eager.state_dict()) == set(compiled.state_dict())

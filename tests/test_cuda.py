@@ -11,12 +11,16 @@ import numpy as np
 import pytest
 import torch
 
+from dreaming_cli.agent import behavior
 from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.build import build_agent
 from dreaming_cli.config import build_config, to_dict
 from dreaming_cli.training.checkpoint import load_checkpoint, save_checkpoint
 from dreaming_cli.training.restore import restore_agent
-from test_agent_update import ACTION_DIM, same, smoke_batch, snapshot
+from dreaming_cli.replay import Replay
+from dreaming_cli.training.batches import BatchLoader
+from test_agent_update import ACTION_DIM, AMP_TOLERANCE, same, smoke_batch, snapshot
+from test_replay import make_episode
 
 pytestmark = pytest.mark.cuda
 METHODS = ["dreaming", "dreamer", "dreamer-nce"]
@@ -41,21 +45,31 @@ def test_a_training_step_on_cuda(method):
 
 
 def on_cuda(batch: Batch) -> Batch:
-    return Batch(*(x.to("cuda") for x in (batch.image, batch.action, batch.reward)))
+    return Batch(*(x.to("cuda") for x in batch.tensors()))
 
 
 @pytest.mark.parametrize("method", METHODS)
-def test_bf16_autocast_on_cuda_stays_close_to_float32(method):
+def test_bf16_autocast_on_cuda_keeps_the_returns_float32(method, monkeypatch):
+    """As on the CPU (tests/test_agent_update.py), where CUDA's autocast also casts the GRU: γ
+    reaches the λ-return exactly, its inputs and outputs are float32, and each loss is within
+    AMP_TOLERANCE of the float32 update from the same weights and batch."""
+    seen = []
+    exact = behavior.lambda_return
+    monkeypatch.setattr(behavior, "lambda_return", lambda *args: seen.append(args) or exact(*args))
     cfg, full_agent = cuda_agent({"objective.method": method})
     _, amp_agent = cuda_agent({"objective.method": method, "train.amp": True})
+    amp_agent.load_state_dict(full_agent.state_dict())
     batch = on_cuda(smoke_batch(cfg))
     torch.manual_seed(1)
     full = full_agent.update(batch)
     torch.manual_seed(1)
     half = amp_agent.update(batch)
-    for key in ("loss/reward", "loss/model", "loss/actor"):
+    reward, value, discount, bootstrap, _ = seen[-1]
+    assert all(x.dtype == torch.float32 for x in (reward, value, discount, bootstrap))
+    assert torch.equal(discount, torch.full_like(discount, cfg.behavior.discount))
+    for key in (k for k in full if k.startswith("loss/")):
         assert half[key].dtype == torch.float32 and torch.isfinite(half[key])
-        assert half[key].item() == pytest.approx(full[key].item(), rel=0.05, abs=0.05), key
+        assert half[key].item() == pytest.approx(full[key].item(), **AMP_TOLERANCE), key
 
 
 def test_a_checkpoint_written_on_cuda_loads_on_the_cpu_and_back(tmp_path):
@@ -133,3 +147,44 @@ def test_cuda_draws_repeat_after_a_restore(tmp_path):
     assert len(states["cuda"]) == torch.cuda.device_count()
     restore_rng_states(states, np.random.default_rng(1), cuda=True)
     assert torch.equal(torch.randn(4, device="cuda"), want)
+
+
+def test_the_batch_loader_copies_from_pinned_buffers_in_turn(tmp_path):
+    replay = Replay(tmp_path / "episodes")
+    for i, steps in enumerate((12, 30, 9, 21)):
+        replay.add_episode(make_episode(i, steps))
+    loader = BatchLoader(replay, batch_size=5, seq_len=8, cover_edges=False, device=torch.device("cuda"))
+    ours, theirs = np.random.default_rng(4), np.random.default_rng(4)
+    for _ in range(5):
+        batch = loader.sample(ours)
+        want = replay.sample(5, 8, theirs)
+        assert batch.image.device.type == "cuda"
+        for key in ("image", "action", "reward"):
+            np.testing.assert_array_equal(getattr(batch, key).cpu().numpy(), want[key], err_msg=key)
+    assert len(loader.host) == 2 and all(x.is_pinned() for host in loader.host for x in host.tensors())
+
+
+def test_the_graphed_update_trains_as_the_eager_one_does():
+    """`train.graph`: each (train_actor, train_probe) runs WARMUP eager updates, is captured, then
+    replayed. From the same weights, seeds and batches the replays give the eager update's losses
+    (the graph draws from the CUDA generator as eager does), and every replay reads its new batch
+    and draws new crops (the origins are device draws under `train.graph`)."""
+    from dreaming_cli.agent.graph import WARMUP, GraphedUpdate
+
+    cfg, eager = cuda_agent({"train.graph": True})
+    _, graphed = cuda_agent({"train.graph": True})
+    assert graphed.objective.device_crops and graphed.capturable
+    update = GraphedUpdate(graphed)
+    batches = [on_cuda(smoke_batch(cfg, seed=i)) for i in range(WARMUP + 3)]
+    seen = []
+    for i, batch in enumerate(batches):
+        before = snapshot(graphed.world_model)
+        torch.manual_seed(10 + i)
+        want = eager.update(batch)
+        torch.manual_seed(10 + i)
+        got = update(batch)
+        assert not same(before, graphed.world_model), i
+        for key in ("loss/model", "loss/reward", "loss/kl_0", "loss/actor", "loss/value"):
+            assert got[key].item() == pytest.approx(want[key].item(), rel=1e-3, abs=1e-4), (i, key)
+        seen.append(got["loss/model"].item())
+    assert list(update.graphs) == [(True, True)] and len(set(seen)) == len(seen)

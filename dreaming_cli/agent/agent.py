@@ -30,6 +30,24 @@ class NonFiniteLossError(RuntimeError):
         self.terms = terms
 
 
+def check_finite(updates: list[dict[str, torch.Tensor]]) -> None:
+    """The loss terms (`loss/...`) of a phase of updates, checked with one device sync: raises
+    NonFiniteLossError naming the terms that were NaN/inf in the first update where any was.
+
+    An update does not check its own losses (that would make the host wait for the device twice
+    an update), so the updates after a bad one have stepped with it; the caller stops the run
+    before anything is saved, and the last good checkpoint stays as it was."""
+    if not updates:
+        return
+    terms = [[k for k in metrics if k.startswith("loss/")] for metrics in updates]
+    finite = [torch.isfinite(torch.stack([m[k] for k in keys])) for m, keys in zip(updates, terms)]
+    every = torch.stack([f.all() for f in finite])
+    if bool(every.all()):
+        return
+    first = int((~every).nonzero()[0, 0])
+    raise NonFiniteLossError([k for k, ok in zip(terms[first], finite[first].tolist()) if not ok])
+
+
 class PolicyState(NamedTuple):
     latent: State
     action: torch.Tensor
@@ -40,15 +58,23 @@ class Agent(nn.Module):
         self, *, world_model: WorldModel, objective: Objective, behavior: Behavior,
         probe: Decoder | None, model_lr: float, actor_lr: float, value_lr: float,
         probe_lr: float, eps: float, grad_clip: float, expl_noise: float, amp: bool = False,
-        eval_action: str = "mean", update_order: str = "joint",
+        eval_action: str = "mean", update_order: str = "joint", fused_adam: bool = False,
+        capturable: bool = False,
     ):
         super().__init__()
         self.world_model, self.objective, self.behavior, self.probe = (
             world_model, objective, behavior, probe)
         self.grad_clip, self.expl_noise, self.amp = grad_clip, expl_noise, amp
         self.eval_action, self.update_order = eval_action, update_order
+        self.capturable = capturable
+        """The update may be captured as a CUDA graph (`train.graph`, agent/graph.py): Adam keeps
+        its step counts on the device, autocast keeps no cache of cast weights."""
         model_params = list(world_model.parameters()) + list(objective.parameters())
-        adam = lambda params, lr: torch.optim.Adam(params, lr=lr, eps=eps)  # noqa: E731
+        # Fused Adam (one kernel for all of a group's parameters) on CUDA; on the CPU, torch's
+        # default (foreach) Adam, what every CPU result trained with.
+        fused = True if fused_adam else None
+        adam = lambda params, lr: torch.optim.Adam(  # noqa: E731
+            params, lr=lr, eps=eps, fused=fused, capturable=capturable)
         self.optimizers = {
             "model": adam(model_params, model_lr),
             "actor": adam(behavior.actor.parameters(), actor_lr),
@@ -88,12 +114,12 @@ class Agent(nn.Module):
 
     # ---- learning -----------------------------------------------------------------------
     def _autocast(self):
-        """bf16 autocast of the update's matmuls and convolutions when `amp` is on; losses,
-        distributions and the optimiser stay float32. On CPU it pays only where the cores have
-        bf16 instructions: AMX (2×, Sapphire Rapids) or AVX512-BF16 (1.4× on a Zen 4-class EPYC);
-        without them oneDNN emulates bf16, far slower (docs/performance.md)."""
+        """bf16 autocast of the update's matmuls and convolutions when `amp` is on; what is
+        carried or summed stays float32 (docs/method.md §9), as do the optimisers. On CPU it pays
+        only where the cores have bf16 instructions, AMX or AVX512-BF16; without them oneDNN
+        emulates bf16, far slower (docs/performance.md, speeds measured before §9's rules)."""
         if self.amp:
-            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+            return torch.autocast(self.device.type, dtype=torch.bfloat16, cache_enabled=not self.capturable)
         return contextlib.nullcontext()
 
     def _backward(self, name: str, loss: torch.Tensor) -> torch.Tensor:
@@ -109,14 +135,6 @@ class Agent(nn.Module):
         self.optimizers[name].step()
         return norm
 
-    @staticmethod
-    def _check_finite(metrics: dict[str, torch.Tensor]) -> None:
-        """One device sync per call: refuse to step on a NaN/inf, and name the culprits."""
-        values = torch.stack([v.detach().float() for v in metrics.values()])
-        finite = torch.isfinite(values)
-        if not bool(finite.all()):
-            raise NonFiniteLossError([k for k, ok in zip(metrics, finite.tolist()) if not ok])
-
     def update(
         self, batch: Batch, *, train_actor: bool = True, train_probe: bool = True,
     ) -> dict[str, torch.Tensor]:
@@ -125,12 +143,15 @@ class Agent(nn.Module):
         but the value still learns; with `train_probe=False` the probe decoder is left out.
         With `update_order="joint"` (Dreamer v1's) the world model, actor and value step together
         at the end, so imagination sees the world model from before this update; with
-        "sequential" each steps as soon as its gradient is in."""
+        "sequential" each steps as soon as its gradient is in.
+
+        Nothing here waits for the device (no `.item()`, no check of the losses): the caller
+        checks a phase's losses at once (`check_finite`), so on CUDA the host queues the next
+        update while this one runs."""
         joint = self.update_order == "joint"
         step = self._backward if joint else self._step
         with self._autocast():
             model_loss, metrics, post, view = self.objective.loss(self.world_model, batch)
-        self._check_finite(metrics)
         metrics["grad/model"] = step("model", model_loss)
         if self.probe is not None and train_probe:
             with self._autocast():
@@ -145,7 +166,6 @@ class Agent(nn.Module):
         actor_loss, feat, returns, weight = imagined[:4]
         with self._autocast():
             value_loss = self.behavior.value_loss(feat, returns, weight)
-        self._check_finite({"loss/actor": actor_loss, "loss/value": value_loss})
         if train_actor:
             metrics["grad/actor"] = step("actor", actor_loss)
         metrics["grad/value"] = step("value", value_loss)

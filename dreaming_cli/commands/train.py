@@ -99,7 +99,9 @@ def train(task, method, steps, seed, preset, overrides, contrast_dynamics, augme
     gl.select_gl_backend()  # the checks that write nothing come before the first write
     from dreaming_cli.device import resolve_device
 
-    resolve_device(cfg.device)
+    if cfg.train.graph and resolve_device(cfg.device).type != "cuda":
+        raise ConfigError("train.graph replays each update as a CUDA graph and needs a CUDA device; "
+                          f"this run's is {resolve_device(cfg.device)}")
     if run.config.exists() and not run.has_progress() and not _is_run_config(_saved_config(run)):
         raise ConfigError(f"{run.config} is not a dreaming run's config, and a run would write over it; "
                           "pass another --logdir")
@@ -120,7 +122,7 @@ def built_trainer(cfg: Config, run: RunDir) -> Iterator[Trainer]:
 
     from dreaming_cli.agent.build import build_agent
     from dreaming_cli.device import configure_process, resolve_device
-    from dreaming_cli.envs import registry
+    from dreaming_cli.envs import gl, registry
     from dreaming_cli.envs.from_config import env_factory
     from dreaming_cli.replay import Replay
     from dreaming_cli.training.checkpoint import CheckpointDir
@@ -129,8 +131,10 @@ def built_trainer(cfg: Config, run: RunDir) -> Iterator[Trainer]:
     from dreaming_cli.training.trainer import Trainer
 
     device = resolve_device(cfg.device)
+    if device.type == "cuda":  # before any env renders, so the env workers inherit it too
+        gl.follow_cuda_device(device.index if device.index is not None else torch.cuda.current_device())
     configure_process(device, threads=cfg.train.threads,
-                      keep_freed_memory=cfg.train.retain_freed_memory)
+                      keep_freed_memory=cfg.train.retain_freed_memory, tf32=cfg.train.tf32)
     torch.manual_seed(cfg.seed)
     action_dim = registry.resolve(cfg.task).action_dim
     agent = build_agent(cfg, action_dim=action_dim, device=device)
@@ -140,7 +144,7 @@ def built_trainer(cfg: Config, run: RunDir) -> Iterator[Trainer]:
             agent=agent, make_env=env_factory(cfg), envs=cfg.train.envs,
             replay=Replay(run.episodes, action_dim=action_dim),
             checkpoints=CheckpointDir(run.checkpoints, keep=cfg.train.keep_checkpoints or None),
-            logger=logger, schedule=Schedule.from_config(cfg), seed=cfg.seed,
+            logger=logger, schedule=Schedule.from_config(cfg), seed=cfg.seed, graph=cfg.train.graph,
             metadata={"config": to_dict(cfg), "action_dim": action_dim},
             measure=cost_measurer(cfg, device, action_dim))
 

@@ -22,13 +22,13 @@ import numpy as np
 import torch
 from rich.console import Console
 
-from dreaming_cli.agent.agent import Agent, NonFiniteLossError
-from dreaming_cli.agent.batch import Batch
+from dreaming_cli.agent.agent import Agent, NonFiniteLossError, check_finite
 from dreaming_cli.envs.factory import robot_model
 from dreaming_cli.envs.parallel import BatchEnv, EnvSetFactory, EnvWorkers
 from dreaming_cli.errors import UserError
 from dreaming_cli.replay import Replay
 from dreaming_cli.training import cost
+from dreaming_cli.training.batches import BatchLoader
 from dreaming_cli.training.checkpoint import CheckpointDir, load_checkpoint, restore_rng_states, rng_states
 from dreaming_cli.training.episode import EpisodeBuilder, agent_policy, evaluate, run_episode
 from dreaming_cli.training.metrics import MetricsLogger
@@ -90,6 +90,8 @@ class Trainer:
     make_envs: EnvSetFactory | None = None
     """(training seeds, evaluation seeds) -> the envs of `envs` > 1; None: one worker process per
     env pair (`envs.parallel.EnvWorkers`) over `make_env`, which must then pickle."""
+    graph: bool = False
+    """Replay the updates as captured CUDA graphs (`train.graph`, agent/graph.py)."""
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng(self.seed)
@@ -104,6 +106,16 @@ class Trainer:
         else:  # the envs are the workers', started by `run_training`
             self.action_dim, self.robot_model = self.agent.action_dim, None
         self.pending: dict[str, list[torch.Tensor]] = {}
+        self.clock = time.perf_counter()
+        """When this process's training started: episode rows say the seconds since (`perf/elapsed_s`)."""
+        s = self.schedule
+        self.update = self.agent.update
+        if self.graph:
+            from dreaming_cli.agent.graph import GraphedUpdate
+
+            self.update = GraphedUpdate(self.agent)
+        self.batches = BatchLoader(self.replay, batch_size=s.batch_size, seq_len=s.seq_len,
+                                   cover_edges=s.cover_edges, device=self.agent.device)
         self.last = {"train/return": float("nan"), "eval/return": float("nan")}
 
     # ---- state ---------------------------------------------------------------------------
@@ -141,6 +153,7 @@ class Trainer:
         """Train to the schedule's `steps`, resuming what the checkpoints and the replay hold.
         The caller holds the run's lock (`RunDir.lock`), so no other process writes meanwhile."""
         s, c = self.schedule, self.counters
+        self.clock = time.perf_counter()
         latest = self.checkpoints.latest()
         if latest is not None:
             self.restore(latest)
@@ -264,13 +277,16 @@ class Trainer:
 
     def _episode_done(self, episode: EpisodeBuilder, step: int, fps: float, progress: Progress) -> None:
         """An episode ended, at `step` env steps of ended episodes: its metrics row (with an
-        evaluation if one is due at it), then its file."""
+        evaluation if one is due at it), then its file. The row's `perf/elapsed_s` (seconds of
+        this process's training so far) gives steady rates between rows, without the start-up
+        (`benchmarks/end_to_end.steady_rate`)."""
         s, c = self.schedule, self.counters
         c.episodes += 1
         self.last["train/return"] = episode.score
         row = {"train/return": episode.score, "train/length": episode.length * s.action_repeat,
                "train/episodes": c.episodes, "replay/steps": self.replay.num_steps + episode.length,
-               "perf/fps": fps, "train/updates": c.updates}
+               "perf/fps": fps, "perf/elapsed_s": time.perf_counter() - self.clock,
+               "train/updates": c.updates}
         row.update(self._flush_pending())
         if step >= c.next_eval:
             row.update(self._evaluate(s.eval_episodes, progress))
@@ -299,22 +315,28 @@ class Trainer:
         self.checkpoints.save(c.step, self.payload(), final=True)
 
     def _train_phase(self) -> tuple[int, float]:
-        """One phase of updates; (how many, seconds)."""
+        """One phase of updates; (how many, seconds). Each batch is sampled as soon as the update
+        before it is queued (on CUDA, while it runs); the batches are the replay's draws in the
+        same order as one sampled before each update. The phase's losses are checked at its end."""
         s, c = self.schedule, self.counters
         updates = s.phase_updates(c.updates)
         started = time.perf_counter()
-        for _ in range(updates):
-            data = self.replay.sample(s.batch_size, s.seq_len, self.rng, cover_edges=s.cover_edges)
-            try:
-                metrics = self.agent.update(
-                    Batch.from_numpy(data, self.agent.device),
-                    train_actor=s.trains_actor(c.updates), train_probe=s.trains_probe(c.updates))
-            except NonFiniteLossError as exc:
-                raise TrainingDiverged(
-                    f"Training diverged at env step {c.step}: {exc}. The last good "
-                    f"checkpoint was kept ({self.checkpoints.latest() or 'none written yet'})."
-                ) from exc
+        phase = []
+        batch = self.batches.sample(self.rng)
+        for i in range(updates):
+            phase.append(self.update(
+                batch, train_actor=s.trains_actor(c.updates), train_probe=s.trains_probe(c.updates)))
             c.updates += 1
+            if i + 1 < updates:
+                batch = self.batches.sample(self.rng)
+        try:
+            check_finite(phase)
+        except NonFiniteLossError as exc:
+            raise TrainingDiverged(
+                f"Training diverged at env step {c.step}: {exc}. The last good "
+                f"checkpoint was kept ({self.checkpoints.latest() or 'none written yet'})."
+            ) from exc
+        for metrics in phase:
             for key, value in metrics.items():
                 self.pending.setdefault(key, []).append(value)
         elapsed = time.perf_counter() - started

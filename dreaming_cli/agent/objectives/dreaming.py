@@ -6,6 +6,8 @@ predicts z'_{t,k}; a bilinear critic z'ᵀ W e scores it against all B·(K+1) ta
 """
 from __future__ import annotations
 
+import functools
+import operator
 from typing import TYPE_CHECKING
 
 import torch
@@ -14,7 +16,7 @@ from torch.nn import functional as F
 
 from dreaming_cli.agent.augment import center_crop, color_jitter, random_crop
 from dreaming_cli.agent.batch import Batch
-from dreaming_cli.agent.networks import preprocess
+from dreaming_cli.agent.networks import full_precision, preprocess
 from dreaming_cli.agent.objectives.base import Objective
 from dreaming_cli.agent.objectives.terms import latent_overshooting, overshooting_kls
 from dreaming_cli.agent.rssm import State
@@ -45,8 +47,13 @@ class LinearDynamics(nn.Module):
 
 
 def contrastive_logits(preds: torch.Tensor, targets: torch.Tensor, critic: torch.Tensor) -> torch.Tensor:
-    """preds (T, N, Dz), targets (T, N, De), critic (Dz, De) -> logits (T, N, N) = z W eᵀ per anchor."""
-    return torch.matmul(preds @ critic, targets.transpose(-1, -2))
+    """preds (T, N, Dz), targets (T, N, De), critic (Dz, De) -> logits (T, N, N) = z W eᵀ per anchor.
+
+    float32 also under autocast (`train.amp`): bf16 logits of magnitude ~10 are spaced 1/16 apart,
+    as coarse as the differences the softmax tells positives from negatives by."""
+    with full_precision(preds.device):
+        preds, targets = preds.float(), targets.float()
+        return torch.matmul(preds @ critic, targets.transpose(-1, -2))
 
 
 def nce_per_k(logits: torch.Tensor, horizon: int) -> torch.Tensor:
@@ -71,7 +78,8 @@ class DreamingObjective(Objective):
     def __init__(
         self, *, feat_dim: int, embed_dim: int, action_dim: int, image_size: int,
         overshoot: int = 3, contrast_dynamics: str = "linear", augment: str = "crop",
-        per_frame_crop: bool = False, jitter_strength: float = 0.2, kl_shift: int = 0,
+        per_frame_crop: bool = False, device_crops: bool = False, jitter_strength: float = 0.2,
+        kl_shift: int = 0,
         free_nats: float = 3.0,
         kl_scale: float = 1.0, nce_scale: float = 1.0, reward_scale: float = 1.0,
         kl_balance: float = 0.0,
@@ -83,6 +91,7 @@ class DreamingObjective(Objective):
         self.crop = "crop" in augment
         self.jitter = jitter_strength if "jitter" in augment else 0.0
         self.per_frame_crop = per_frame_crop
+        self.device_crops = device_crops  # origins drawn on the device: `train.graph` (agent/graph.py)
         self.nce_scale = nce_scale
         self.critic = nn.Parameter(torch.empty(feat_dim, embed_dim))
         nn.init.xavier_uniform_(self.critic)
@@ -94,13 +103,15 @@ class DreamingObjective(Objective):
         return cls(
             feat_dim=world_model.feat_dim, embed_dim=world_model.encoder.out_dim,
             action_dim=action_dim, overshoot=o.overshoot, contrast_dynamics=o.contrast_dynamics,
-            augment=o.augment, per_frame_crop=o.per_frame_crop, kl_shift=o.kl_shift,
+            augment=o.augment, per_frame_crop=o.per_frame_crop, device_crops=cfg.train.graph,
+            kl_shift=o.kl_shift,
             jitter_strength=o.jitter_strength, nce_scale=o.nce_scale, **cls.common_kwargs(cfg))
 
     def _view(self, images: torch.Tensor) -> torch.Tensor:
         """One preprocessor: its own random crop (and jitter); independent on every call."""
         if self.crop:
-            images = random_crop(images, self.image_size, per_frame=self.per_frame_crop)
+            images = random_crop(images, self.image_size, per_frame=self.per_frame_crop,
+                                 on_device=self.device_crops)
         x = preprocess(center_crop(images, self.image_size))
         return color_jitter(x, self.jitter) if self.jitter else x
 
@@ -135,7 +146,8 @@ class DreamingObjective(Objective):
         preds = stack_anchors(self.predictions(post, rollouts, batch.action), anchors)
         target = stack_anchors([targets[:, k:] for k in range(K + 1)], anchors)
         ce = nce_per_k(contrastive_logits(preds, target, self.critic), K)
-        loss = self.nce_scale * ce.sum() + self.kl_scale * sum(kl_losses, torch.zeros(()).to(ce))
+        kl = functools.reduce(operator.add, kl_losses) if kl_losses else ce.new_zeros(())
+        loss = self.nce_scale * ce.sum() + self.kl_scale * kl
         metrics = {f"loss/nce_{k}": ce[k] for k in range(K + 1)}
         metrics.update({f"loss/kl_{k}": raw for k, raw in enumerate(kl_raws, start=1)})
         return loss, metrics
