@@ -100,7 +100,8 @@ NEEDS_NO_CUDA = pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is pr
 # (id, argv with {placeholders} from `files`, regex the one stderr line must match after "Error: ")
 CASES = [
     ("unknown task", ["train", "cartpole-balanse"],
-     r"Unknown task 'cartpole-balanse'\. Did you mean: cartpole-balance\b.*See 'dreaming tasks list'\."),
+     r"Unknown task 'cartpole-balanse'\. Did you mean: cartpole-balance\b.*See 'dreaming tasks list'; "
+     r"a task of your own: 'dreaming --tasks-from FILE\.py \.\.\.' \(docs/tasks\.md\)\.$"),
     ("unknown method", ["train", "cup-catch", "--method", "dreamr"],
      (r"Invalid value for '--method': 'dreamr' is not one of 'dreaming', 'dreamer', 'dreamer-nce'\. "
       r"See 'dreaming train --help'\.")),

@@ -14,6 +14,7 @@ from dreaming_cli.errors import ConfigError
 PACKAGE = Path(__file__).parents[1] / "dreaming_cli"
 PROGRAM_NAME = {  # "dreaming" as the name of the program, its distribution and its gym namespace
     ("cli.py", "dreaming"), ("training/checkpoint.py", "dreaming"), ("envs/gym_env.py", "dreaming"),
+    ("provenance.py", "dreaming"),
 }
 
 

@@ -99,9 +99,10 @@ def train(task, method, steps, seed, preset, overrides, contrast_dynamics, augme
     gl.select_gl_backend()  # the checks that write nothing come before the first write
     from dreaming_cli.device import resolve_device
 
-    if cfg.train.graph and resolve_device(cfg.device).type != "cuda":
+    device = resolve_device(cfg.device)
+    if cfg.train.graph and device.type != "cuda":
         raise ConfigError("train.graph replays each update as a CUDA graph and needs a CUDA device; "
-                          f"this run's is {resolve_device(cfg.device)}")
+                          f"this run's is {device}")
     if run.config.exists() and not run.has_progress() and not _is_run_config(_saved_config(run)):
         raise ConfigError(f"{run.config} is not a dreaming run's config, and a run would write over it; "
                           "pass another --logdir")

@@ -51,8 +51,10 @@ def contrastive_logits(preds: torch.Tensor, targets: torch.Tensor, critic: torch
 
     float32 also under autocast (`train.amp`): bf16 logits of magnitude ~10 are spaced 1/16 apart,
     as coarse as the differences the softmax tells positives from negatives by."""
+    dtype = torch.promote_types(torch.promote_types(preds.dtype, targets.dtype),
+                                torch.promote_types(critic.dtype, torch.float32))
     with full_precision(preds.device):
-        preds, targets = preds.float(), targets.float()
+        preds, targets, critic = preds.to(dtype), targets.to(dtype), critic.to(dtype)
         return torch.matmul(preds @ critic, targets.transpose(-1, -2))
 
 
