@@ -24,7 +24,7 @@ from rich.table import Table
 
 from benchmarks import machine
 from benchmarks.peer import PeerMissing, find, run_peer
-from dreaming_cli.agent.objectives import registry as objectives
+from dreaming_cli import methods as objectives
 
 
 def run_update(method: str, *, batch: int, length: int, repeats: int, device: str, threads: int,

@@ -13,7 +13,7 @@ import torch
 
 from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.build import build_agent
-from dreaming_cli.agent.objectives import registry as objectives
+from dreaming_cli import methods as objectives
 from dreaming_cli.config import build_config, parse_overrides
 from dreaming_cli.device import configure_process
 from dreaming_cli.heap import retain_freed_memory

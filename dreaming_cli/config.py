@@ -18,11 +18,16 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any
 
-from dreaming_cli.agent.objectives import registry as objectives
-from dreaming_cli.envs import registry as task_suite
+from dreaming_cli import methods as objectives
 from dreaming_cli.errors import ConfigError
 from dreaming_cli.presets import PRESETS
 
+ACTION_REPEAT = 2
+"""Env steps per agent step, every task, DMC and custom (docs/method.md §5)."""
+TIME_LIMIT = 1000
+"""Env steps per episode (docs/method.md §5, §7)."""
+IMAGE_SIZE = 64
+"""Side of the agent's square image (docs/method.md §2); rendered at 72 where it random-crops."""
 AUGMENTS = ("crop", "none", "jitter", "crop+jitter")
 EVAL_ACTIONS = ("mean", "sample-mode")
 UPDATE_ORDERS = ("joint", "sequential")
@@ -46,9 +51,9 @@ MAX_ENVS = 256
 
 @dataclass
 class EnvConfig:
-    action_repeat: int = task_suite.ACTION_REPEAT
+    action_repeat: int = ACTION_REPEAT
     """Env steps per agent action; rewards are summed over the repeat."""
-    time_limit: int = task_suite.TIME_LIMIT
+    time_limit: int = TIME_LIMIT
     """Episode length in env steps."""
     fast_render: bool = False
     """Render without shadows and reflections (faster, but changes what the agent sees)."""
@@ -58,7 +63,7 @@ class EnvConfig:
 
 @dataclass
 class ModelConfig:
-    image_size: int = task_suite.IMAGE_SIZE
+    image_size: int = IMAGE_SIZE
     """Side of the square image the networks see (after cropping)."""
     cnn_depth: int = 32
     """Channel multiplier of the encoder and decoder (32·(1,2,4,8))."""
@@ -436,8 +441,8 @@ def validate(cfg: Config) -> None:
          f"objective.kl_balance must be 0 (off) or in (0, 1), got {cfg.objective.kl_balance}"),
         (cfg.env.action_repeat > 0, "env.action_repeat must be positive"),
         (cfg.env.time_limit > 0, "env.time_limit must be positive"),
-        (cfg.model.image_size == task_suite.IMAGE_SIZE,
-         f"model.image_size must be {task_suite.IMAGE_SIZE} (the conv stack of docs/method.md §2)"),
+        (cfg.model.image_size == IMAGE_SIZE,
+         f"model.image_size must be {IMAGE_SIZE} (the conv stack of docs/method.md §2)"),
         (is_device_name(cfg.device), DEVICE_HINT.format(cfg.device)),
         (not (cfg.train.graph and cfg.train.compile),
          "train.graph and train.compile exclude each other: the graph replays the whole update, "

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from dreaming_cli.agent.objectives import registry
+from dreaming_cli import methods as registry
 from dreaming_cli.config import build_config
 from dreaming_cli.errors import ConfigError
 
@@ -32,7 +32,7 @@ def test_the_method_names_stand_in_the_registry_only():
     names = set(registry.names())
     found = {(str(path.relative_to(PACKAGE)), value) for path in PACKAGE.rglob("*.py")
              for value in string_constants(ast.parse(path.read_text())) if value in names}
-    assert found - PROGRAM_NAME == {("agent/objectives/registry.py", name) for name in names}
+    assert found - PROGRAM_NAME == {("methods.py", name) for name in names}
 
 
 def test_the_paper_methods_in_the_papers_order_and_what_each_means():

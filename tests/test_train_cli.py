@@ -15,7 +15,7 @@ import torch
 from click.testing import CliRunner
 
 from dreaming_cli import provenance
-from dreaming_cli.agent.objectives import registry as objectives
+from dreaming_cli import methods as objectives
 from dreaming_cli.cli import main
 from dreaming_cli.config import build_config
 from dreaming_cli.training.checkpoint import load_checkpoint

@@ -11,7 +11,7 @@ import torch
 from torch import nn
 
 from dreaming_cli.agent.objectives.base import Objective
-from dreaming_cli.agent.objectives.registry import Method, register
+from dreaming_cli.methods import Method, register
 
 
 class NextEmbeddingObjective(Objective):

@@ -6,7 +6,7 @@ import torch
 from dreaming_cli.agent.agent import Agent
 from dreaming_cli.agent.behavior import Behavior
 from dreaming_cli.agent.networks import Decoder
-from dreaming_cli.agent.objectives import registry
+from dreaming_cli import methods as registry
 from dreaming_cli.agent.rssm import compile_steps
 from dreaming_cli.agent.world_model import WorldModel
 from dreaming_cli.config import Config

@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from dreaming_cli.agent.objectives import registry
+from dreaming_cli import methods as registry
 from dreaming_cli.analysis.runs import ABLATION_KEYS, Column
 
 

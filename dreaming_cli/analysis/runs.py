@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from dreaming_cli import provenance
-from dreaming_cli.agent.objectives import registry as objectives
+from dreaming_cli import methods as objectives
 from dreaming_cli.config import ABSENT_MEANS, RETIRED, Config, flatten, to_dict
 from dreaming_cli.errors import UserError
 from dreaming_cli.training.metrics import METRICS_FILE, read_metrics

@@ -14,7 +14,7 @@ import io
 import math
 from collections.abc import Callable, Sequence
 
-from dreaming_cli.agent.objectives import registry as objectives
+from dreaming_cli import methods as objectives
 from dreaming_cli.analysis import paper_scores
 from dreaming_cli.analysis.runs import Column, Episodes, RunRecord
 from dreaming_cli.envs.registry import paper_task_names

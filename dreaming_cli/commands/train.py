@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 
 import click
 
-from dreaming_cli.agent.objectives import registry as objectives
+from dreaming_cli import methods as objectives
 from dreaming_cli.commands import SEED
 from dreaming_cli.config import (
     ABSENT_MEANS, AUGMENTS, CONTRAST_DYNAMICS, Config, build_config, drop_retired, flatten, from_dict,

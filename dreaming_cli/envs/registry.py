@@ -19,12 +19,10 @@ import importlib
 import importlib.metadata
 from typing import Literal
 
+from dreaming_cli.config import ACTION_REPEAT, IMAGE_SIZE, TIME_LIMIT  # noqa: F401 - the tasks' defaults
 from dreaming_cli.envs import gl, user_tasks
 from dreaming_cli.errors import UnknownTaskError
 
-ACTION_REPEAT = 2  # docs/method.md §5: every task, DMC and custom.
-TIME_LIMIT = 1000  # env steps per episode (docs/method.md §5, §7).
-IMAGE_SIZE = 64  # side of the agent's square image (docs/method.md §2); 72 where it random-crops
 
 
 @dataclasses.dataclass(frozen=True)

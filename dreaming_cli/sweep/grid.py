@@ -41,7 +41,7 @@ import sys
 from pathlib import Path
 from typing import Any, Iterable
 
-from dreaming_cli.agent.objectives import registry as objectives
+from dreaming_cli import methods as objectives
 from dreaming_cli.config import build_config
 from dreaming_cli.errors import ConfigError, UserError
 from dreaming_cli.presets import PRESETS
