@@ -68,8 +68,9 @@ def prefill(name: str, *, envs: int, rounds: int, time_limit: int, size: int = 6
     (spawn, imports, building the envs) is timed apart, as `start_s`."""
     from dreaming_cli.config import EnvConfig
     from dreaming_cli.envs import registry
-    from dreaming_cli.envs.from_config import EnvFactory, task_options
+    from dreaming_cli.envs.factory import EnvFactory
     from dreaming_cli.envs.parallel import EnvWorkers
+    from dreaming_cli.parts import task_options
     from dreaming_cli.training.episode import run_episode
     from dreaming_cli.training.rounds import run_round
 

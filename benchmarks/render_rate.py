@@ -23,7 +23,7 @@ def render_rate(task: str, *, preset: str, agent_steps: int, device: str, seed: 
     gl.select_gl_backend()
     if device.startswith("cuda"):
         gl.follow_cuda_device(int(device.partition(":")[2] or 0))
-    from dreaming_cli.envs.from_config import env_from_config
+    from dreaming_cli.parts import env_from_config
     from dreaming_cli.provenance import gl_renderer
 
     renderer = gl_renderer()  # before the env's own context, as `dreaming train` records it

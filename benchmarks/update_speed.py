@@ -12,7 +12,7 @@ import time
 import torch
 
 from dreaming_cli.agent.batch import Batch
-from dreaming_cli.agent.build import build_agent
+from dreaming_cli.parts import build_agent
 from dreaming_cli import methods as objectives
 from dreaming_cli.config import build_config, parse_overrides
 from dreaming_cli.device import configure_process

@@ -29,7 +29,7 @@ import torch
 
 from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.behavior import frozen
-from dreaming_cli.agent.build import build_agent
+from dreaming_cli.parts import build_agent
 from dreaming_cli.config import from_dict, parse_overrides, set_value, validate
 from dreaming_cli.replay import Replay
 from dreaming_cli.training.checkpoint import load_checkpoint

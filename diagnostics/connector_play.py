@@ -100,7 +100,7 @@ def main() -> None:
     from dreaming_cli.envs import gl
 
     gl.select_gl_backend()
-    from dreaming_cli.envs.from_config import env_from_config
+    from dreaming_cli.parts import env_from_config
     from dreaming_cli.training.episode import agent_policy
 
     if (args.checkpoint is None) == (args.preset is None) or (args.preset and args.policy == "agent"):

@@ -22,7 +22,7 @@ from dm_control.rl import control
 
 from dreaming_cli.agent.agent import PolicyState
 from dreaming_cli.envs import gl
-from dreaming_cli.envs.from_config import env_from_config
+from dreaming_cli.parts import env_from_config
 from dreaming_cli.training.restore import restore_agent
 
 SEQUENCES = ("-1", "0", "+1", "random0", "random1", "random2")

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dreaming_cli.agent.build import build_agent
+from dreaming_cli.parts import build_agent
 from dreaming_cli.config import from_dict
 from dreaming_cli.training.checkpoint import load_checkpoint
 

@@ -107,7 +107,7 @@ def play(agent, cfg, episodes: int) -> None:
     from dreaming_cli.envs import gl
 
     gl.select_gl_backend()
-    from dreaming_cli.envs.from_config import env_from_config
+    from dreaming_cli.parts import env_from_config
     from dreaming_cli.training.episode import agent_policy, run_episode
 
     print(f"{episodes} fresh episodes, action {cfg.train.eval_action!r} (distances in metres; the arm "

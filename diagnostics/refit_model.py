@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from dreaming_cli.agent.batch import Batch
-from dreaming_cli.agent.build import build_agent
+from dreaming_cli.parts import build_agent
 from dreaming_cli.config import from_dict, parse_overrides, set_value, to_dict
 from dreaming_cli.training.checkpoint import METADATA_KEYS, load_checkpoint, save_checkpoint
 

@@ -216,7 +216,7 @@ def episodes_per_render_size(cfgs, episodes: int, scales: list[float], seed: int
     that crop render larger frames (docs/method.md), and each checkpoint is probed on frames
     as it was trained, with the same actions and so the same physics states (checked). Returns
     {render size: episodes} and the last env built (for its observation's names)."""
-    from dreaming_cli.envs.from_config import env_from_config
+    from dreaming_cli.parts import env_from_config
 
     episodes_at: dict[int, list] = {}
     for cfg in cfgs:

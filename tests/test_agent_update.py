@@ -11,7 +11,7 @@ from dreaming_cli.agent import behavior
 from dreaming_cli.agent.agent import NonFiniteLossError, check_finite
 from dreaming_cli.agent.batch import Batch
 from dreaming_cli.agent.behavior import frozen
-from dreaming_cli.agent.build import build_agent
+from dreaming_cli.parts import build_agent
 from dreaming_cli.agent.objectives.terms import image_nll
 from dreaming_cli.config import build_config
 

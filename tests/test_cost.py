@@ -9,25 +9,22 @@ import pytest
 import torch
 from rich.console import Console
 
-from dreaming_cli.agent.build import build_agent
+from dreaming_cli.parts import build_agent, built_trainer, env_from_config, schedule_from_config
 from dreaming_cli.config import build_config
 from dreaming_cli.training import cost, timing
 from dreaming_cli.training.checkpoint import load_checkpoint
 from dreaming_cli.training.progress import Progress
-from dreaming_cli.training.schedule import Schedule
 from dreaming_cli.training.run_dir import RunDir
-from dreaming_cli.commands.train import built_trainer
-from dreaming_cli.envs.from_config import env_from_config
 
 
 @pytest.mark.parametrize("preset, updates", [("paper", 49_600), ("cpu", 150 + 70 * 50), ("smoke", 6)])
 def test_scheduled_updates_of_the_presets(preset, updates):
     # paper: a phase of 100 at 5 000 env steps, then every 1 000 up to 500 000
-    assert cost.scheduled_updates(Schedule.from_config(build_config(preset))) == updates
+    assert cost.scheduled_updates(schedule_from_config(build_config(preset))) == updates
 
 
 def test_remaining_work_counts_prefill_acting_evaluation_and_updates():
-    t = Schedule.from_config(build_config("smoke"))  # 400 steps, prefill 200, eval every 200, episodes of 100
+    t = schedule_from_config(build_config("smoke"))  # 400 steps, prefill 200, eval every 200, episodes of 100
     assert cost.remaining_work(t, step=0, updates=0) == cost.Work(
         random_steps=200, policy_steps=200, eval_steps=(2 + 1) * 100, updates=6)
     assert cost.remaining_work(t, step=300, updates=4) == cost.Work(
@@ -38,7 +35,7 @@ def test_remaining_work_counts_prefill_acting_evaluation_and_updates():
 def test_the_eta_counts_the_updates_from_the_first_prefill_step():
     """The paper preset on a slow CPU: prefill steps of a millisecond must not make 49 600
     updates of 10 s look like an hour."""
-    t = Schedule.from_config(build_config("paper"))
+    t = schedule_from_config(build_config("paper"))
     state = {"step": 0, "updates": 0}
 
     def remaining():
@@ -106,6 +103,6 @@ def test_a_measured_run_trains_as_an_unmeasured_one(tmp_path, monkeypatch):
     plain, measured = (load_checkpoint(tmp_path / name / "checkpoints" / "latest.pt")
                        for name in ("plain", "measured"))
     assert plain["counters"] == measured["counters"]
-    assert measured["counters"]["updates"] == cost.scheduled_updates(Schedule.from_config(cfg)) == 2
+    assert measured["counters"]["updates"] == cost.scheduled_updates(schedule_from_config(cfg)) == 2
     for key, value in plain["agent"].items():
         assert torch.equal(value, measured["agent"][key]), key

@@ -23,7 +23,7 @@ from dreaming_cli.config import build_config
 from dreaming_cli.training.checkpoint import load_checkpoint
 from dreaming_cli.training.metrics import read_metrics
 from dreaming_cli.training.run_dir import RunDir
-from dreaming_cli.commands.train import built_trainer
+from dreaming_cli.parts import built_trainer
 
 STEPS = 600
 # Episodes of 100 env steps (50 agent steps), a checkpoint after each, updates from step 200 on in

@@ -13,7 +13,7 @@ import torch
 
 from dreaming_cli.agent import behavior
 from dreaming_cli.agent.batch import Batch
-from dreaming_cli.agent.build import build_agent
+from dreaming_cli.parts import build_agent
 from dreaming_cli.config import build_config, to_dict
 from dreaming_cli.training.checkpoint import load_checkpoint, save_checkpoint
 from dreaming_cli.training.restore import restore_agent

@@ -13,7 +13,7 @@ from diagnostics.reacher_targets import ridge_r2, target_offset
 from diagnostics.state_probe import (
     component_names, episodes_per_render_size, features, fit_cnn, fit_mlp, parse_where, pixel_pairs, play, probe,
     state_vector)
-from dreaming_cli.agent.build import build_agent
+from dreaming_cli.parts import build_agent
 from dreaming_cli.agent.rssm import State
 from dreaming_cli.config import build_config
 from dreaming_cli.envs import gl
@@ -90,7 +90,7 @@ def test_state_probe_reads_the_tasks_own_observation_step_for_step():
     """The probe's targets are the dm_control task's low-dimensional observation at each frame
     of the played episode: cartpole's five, the last one the pole's angular velocity."""
     gl.select_gl_backend()
-    from dreaming_cli.envs.from_config import env_from_config
+    from dreaming_cli.parts import env_from_config
 
     cfg = build_config("smoke", task="cartpole-balance")
     env = env_from_config(cfg, seed=3)
@@ -195,7 +195,7 @@ def test_connector_play_oracle_scaled_by_the_repeat_inserts_where_random_does_no
     """connector_play's ceiling: the expert told the repeat, through the run's pipeline at action
     repeat 8, aligns and fully inserts within 400 env steps; the report reads the physics."""
     gl.select_gl_backend()
-    from dreaming_cli.envs.from_config import env_from_config
+    from dreaming_cli.parts import env_from_config
 
     cfg = build_config("smoke", task="connector-insert", overrides={"env.action_repeat": 8, "env.time_limit": 400})
     env = env_from_config(cfg, seed=5)

@@ -94,7 +94,7 @@ def test_training_applies_it_on_the_cpu_only_when_configured(monkeypatch, tmp_pa
     import torch
 
     from dreaming_cli import device as device_module
-    from dreaming_cli.commands.train import built_trainer
+    from dreaming_cli.parts import built_trainer
     from dreaming_cli.config import build_config
     from dreaming_cli.training.run_dir import RunDir
 

@@ -13,7 +13,7 @@ import pytest
 import torch
 from dm_env import specs
 
-from dreaming_cli.agent.build import build_agent
+from dreaming_cli.parts import build_agent, schedule_from_config
 from dreaming_cli.config import build_config, from_dict, to_dict
 from dreaming_cli.replay import Replay
 from dreaming_cli.training.checkpoint import CheckpointDir, load_checkpoint
@@ -155,8 +155,8 @@ def test_the_updates_sample_as_the_schedule_says(cfg, tmp_path, monkeypatch):
     monkeypatch.setattr(Replay, "sample_into", recording)
     counters, _ = run_loop(tmp_path, cfg, Schedule(**{**vars(SCHEDULE), "cover_edges": True}))
     assert len(asked) == counters.updates == 8 and all(asked)
-    assert Schedule.from_config(build_config("cpu")).cover_edges
-    assert not Schedule.from_config(build_config("paper")).cover_edges
+    assert schedule_from_config(build_config("cpu")).cover_edges
+    assert not schedule_from_config(build_config("paper")).cover_edges
 
 
 def test_after_the_prefill_the_exploring_agent_collects_before_its_actor_trains(cfg, tmp_path, monkeypatch):
@@ -202,7 +202,7 @@ def test_a_checkpoint_of_the_old_code_resumes_in_the_loop(tmp_path):
     (tmp_path / "checkpoints" / "dreamer-nce.pt").rename(tmp_path / "checkpoints" / "step_000000200.pt")
     old = load_checkpoint(tmp_path / "checkpoints" / "step_000000200.pt")
     old_cfg = from_dict(old["config"])
-    schedule = Schedule.from_config(old_cfg)
+    schedule = schedule_from_config(old_cfg)
     schedule = Schedule(**{**vars(schedule), "steps": 300, "final_eval_episodes": 1})
     counters, _ = run_loop(tmp_path, old_cfg, schedule)
     assert old["counters"]["step"] == 200 and old["counters"]["updates"] == 2

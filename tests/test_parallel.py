@@ -18,7 +18,8 @@ import torch
 
 from dreaming_cli.config import build_config
 from dreaming_cli.envs.factory import robot_model
-from dreaming_cli.envs.from_config import EnvFactory, env_factory
+from dreaming_cli.envs.factory import EnvFactory
+from dreaming_cli.parts import env_factory
 from dreaming_cli.envs.parallel import EnvWorkerError, EnvWorkers, SerialEnvs
 from dreaming_cli.training.checkpoint import load_checkpoint
 from dreaming_cli.training.metrics import read_metrics

@@ -10,7 +10,7 @@ import pytest
 
 from dreaming_cli.config import build_config
 from dreaming_cli.training.run_dir import RunDir
-from dreaming_cli.commands.train import built_trainer
+from dreaming_cli.parts import built_trainer
 
 from benchmarks import soak
 

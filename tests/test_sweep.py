@@ -263,7 +263,7 @@ def test_a_run_stopped_before_its_first_checkpoint_is_resumed_with_its_episodes(
     """A kill in the prefill leaves episodes and no checkpoint: the plan says so and the rerun keeps them."""
     import numpy as np
 
-    from dreaming_cli.envs.from_config import env_factory
+    from dreaming_cli.parts import env_factory
     from dreaming_cli.replay import Replay
     from dreaming_cli.training.episode import run_episode
 

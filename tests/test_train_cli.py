@@ -22,7 +22,7 @@ from dreaming_cli.training.checkpoint import load_checkpoint
 from dreaming_cli.training.metrics import read_metrics
 from dreaming_cli.training.restore import restore_agent
 from dreaming_cli.training.run_dir import RunDir
-from dreaming_cli.commands.train import built_trainer
+from dreaming_cli.parts import built_trainer
 
 
 def dreaming(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:

@@ -13,7 +13,7 @@ import torch
 from click.testing import CliRunner
 
 from dreaming_cli.agent.batch import Batch
-from dreaming_cli.agent.build import build_agent
+from dreaming_cli.parts import build_agent
 from dreaming_cli import methods as objectives
 from dreaming_cli.agent.objectives.terms import image_nll
 from dreaming_cli.cli import main

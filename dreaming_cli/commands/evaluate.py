@@ -44,7 +44,7 @@ def eval_command(checkpoint, episodes, seed, json_path, device, action):
     from rich.table import Table
 
     from dreaming_cli.device import resolve_device
-    from dreaming_cli.envs.from_config import env_from_config
+    from dreaming_cli.parts import env_from_config
     from dreaming_cli.training.episode import evaluate
     from dreaming_cli.training.restore import restore_agent
 

@@ -2,10 +2,8 @@
 hand them to the training loop, which runs (or resumes) it."""
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -114,81 +112,6 @@ def train(task, method, steps, seed, preset, overrides, contrast_dynamics, augme
         _train(cfg, run, preset)
 
 
-@contextlib.contextmanager
-def built_trainer(cfg: Config, run: RunDir) -> Iterator[Trainer]:
-    """The run's parts, built from the config, handed to the loop: the device (and the process's
-    settings for it), the agent, an env factory, the replay, the checkpoints and the logger,
-    which is closed after. The caller holds the run's lock."""
-    import torch
-
-    from dreaming_cli.agent.build import build_agent
-    from dreaming_cli.device import configure_process, resolve_device
-    from dreaming_cli.envs import gl, registry
-    from dreaming_cli.envs.from_config import env_factory
-    from dreaming_cli.replay import Replay
-    from dreaming_cli.training.checkpoint import CheckpointDir
-    from dreaming_cli.training.metrics import MetricsLogger
-    from dreaming_cli.training.schedule import Schedule
-    from dreaming_cli.training.trainer import Trainer
-
-    device = resolve_device(cfg.device)
-    if device.type == "cuda":  # before any env renders, so the env workers inherit it too
-        gl.follow_cuda_device(device.index if device.index is not None else torch.cuda.current_device())
-    configure_process(device, threads=cfg.train.threads,
-                      keep_freed_memory=cfg.train.retain_freed_memory, tf32=cfg.train.tf32)
-    torch.manual_seed(cfg.seed)
-    action_dim = registry.resolve(cfg.task).action_dim
-    agent = build_agent(cfg, action_dim=action_dim, device=device)
-    run.remove_stale_temp_files()
-    with MetricsLogger(run.root) as logger:
-        yield Trainer(
-            agent=agent, make_env=env_factory(cfg), envs=cfg.train.envs,
-            replay=Replay(run.episodes, action_dim=action_dim),
-            checkpoints=CheckpointDir(run.checkpoints, keep=cfg.train.keep_checkpoints or None),
-            logger=logger, schedule=Schedule.from_config(cfg), seed=cfg.seed, graph=cfg.train.graph,
-            metadata={"config": to_dict(cfg), "action_dim": action_dim},
-            measure=cost_measurer(cfg, device, action_dim))
-
-
-MEASURE_SEED_OFFSET = 20_000
-"""The env that times collection before a run has the run's seed + this: none of the run's own."""
-
-
-def cost_measurer(cfg: Config, device, action_dim: int):
-    """What `Trainer.measure` calls before the first episode: on the CPU, a run with
-    `timing.MEASURE_MIN_UPDATES` or more to go times two updates and a few env steps on an agent
-    and an env of its own, and prints what the whole of it will cost.
-
-    Why a second agent and env, not the run's own first updates: the estimate is for deciding
-    whether to start at all (a `paper` run on a CPU takes days), so it must come before the
-    prefill, which alone takes minutes to hours; and timing an update on the run's own agent
-    would step its weights and optimiser, and an env of its own would draw from its seeds, so the
-    run would no longer be the one its seed names. The throwaway pair costs a few seconds."""
-    import dataclasses
-
-    from dreaming_cli.agent.build import build_agent
-    from dreaming_cli.envs.from_config import env_from_config
-    from dreaming_cli.training import cost, timing
-
-    def measure(work: cost.Work, console) -> cost.Rates | None:
-        if not timing.should_measure(device, work):
-            return None
-        t = cfg.train
-        console.print(f"{cost.count(work.updates)} updates to go on the CPU: timing two, and "
-                      f"{2 * timing.AGENT_STEPS} agent steps ...", highlight=False, soft_wrap=True)
-        # A compiled update would time the compilation; the CPU runs faster without it anyway.
-        plain = dataclasses.replace(cfg, train=dataclasses.replace(t, compile=False))
-        rates = timing.measure(
-            lambda: build_agent(plain, action_dim=action_dim, device=device),
-            lambda: env_from_config(cfg, seed=cfg.seed + MEASURE_SEED_OFFSET),
-            batch_size=t.batch_size, seq_len=t.seq_len, action_repeat=cfg.env.action_repeat)
-        for line in cost.describe(work, rates, envs=t.envs):
-            console.print(line, highlight=False, soft_wrap=True)  # one line in a log too
-        return rates
-
-    return measure
-
-
 def niceness_note(niceness: int) -> str | None:
     """A line for a run started at a lowered CPU priority (`nice`, or a Ray worker's 15):
     its updates then wait for every other busy process on the machine."""
@@ -230,6 +153,8 @@ def _train(cfg: Config, run: RunDir, preset: str) -> None:
     save_config(cfg, run)
     console.print(f"[bold]dreaming[/] {cfg.objective.method} on {cfg.task}, seed {cfg.seed}, "
                   f"preset {preset} -> {run.root}", highlight=False)
+    from dreaming_cli.parts import built_trainer
+
     with built_trainer(cfg, run) as trainer:
         console.print(f"device {trainer.agent.device}, replay in {run.episodes}", highlight=False)
         note = niceness_note(os.nice(0))

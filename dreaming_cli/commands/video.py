@@ -108,7 +108,7 @@ def _env(restored, seed: int):
     from dreaming_cli.envs import gl
 
     gl.select_gl_backend()
-    from dreaming_cli.envs.from_config import env_from_config
+    from dreaming_cli.parts import env_from_config
 
     return env_from_config(restored.cfg, seed=seed)
 

@@ -6,6 +6,7 @@ works; `make_env` itself chooses a backend (`gl.ensure_gl_selected`) before impo
 from __future__ import annotations
 
 import importlib
+from dataclasses import dataclass, field
 from typing import Any
 
 import dm_env
@@ -110,3 +111,27 @@ def _load(info: registry.TaskInfo, seed: int, time_limit: int, kwargs: dict[str,
         task_kwargs={"random": seed, "time_limit": float("inf"), **kwargs},
         environment_kwargs={"flat_observation": False},
     )
+
+
+@dataclass(frozen=True)
+class EnvFactory:
+    """seed -> `make_env(task, seed=seed, ...)` with these arguments; plain values, so it pickles."""
+
+    task: str
+    """The task's registry name."""
+    action_repeat: int
+    """Env steps per agent action."""
+    image_size: int
+    """Side of the rendered square image."""
+    time_limit: int
+    """Env steps per episode."""
+    fast_render: bool
+    """No shadows or reflections."""
+    task_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Extra keyword arguments of the task's `make` (`robot` for the UR5 tasks)."""
+
+    def __call__(self, seed: int) -> dm_env.Environment:
+        return make_env(
+            self.task, seed=seed, action_repeat=self.action_repeat, image_size=self.image_size,
+            time_limit=self.time_limit, fast_render=self.fast_render,
+            task_kwargs=dict(self.task_kwargs))

@@ -9,7 +9,7 @@ from pathlib import Path
 import torch
 
 from dreaming_cli.agent.agent import Agent
-from dreaming_cli.agent.build import build_agent
+from dreaming_cli.parts import build_agent
 from dreaming_cli.config import Config, from_dict
 from dreaming_cli.errors import CheckpointError, UserError
 from dreaming_cli.training.checkpoint import load_checkpoint, package_version

@@ -3,8 +3,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from dreaming_cli.config import Config
-
 
 @dataclass(frozen=True)
 class Schedule:
@@ -28,20 +26,6 @@ class Schedule:
     checkpoint_every: int
     time_limit: int
     """Env steps of an episode (evaluation episodes included)."""
-
-    @classmethod
-    def from_config(cls, cfg: Config) -> "Schedule":
-        t = cfg.train
-        return cls(
-            steps=t.steps, prefill=t.prefill, train_every=t.train_every, train_steps=t.train_steps,
-            phase_after_episode=t.phase_after_episode,
-            pretrain=t.pretrain, actor_warmup=t.actor_warmup,
-            probe_every=cfg.objective.probe_every,
-            batch_size=t.batch_size, seq_len=t.seq_len, cover_edges=t.cover_edges,
-            action_repeat=cfg.env.action_repeat,
-            eval_every=t.eval_every, eval_episodes=t.eval_episodes,
-            final_eval_episodes=t.final_eval_episodes, checkpoint_every=t.checkpoint_every,
-            time_limit=cfg.env.time_limit)
 
     def phase_updates(self, updates_done: int) -> int:
         """Updates of the training phase that starts after `updates_done` updates: `pretrain` for
