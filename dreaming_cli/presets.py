@@ -1,5 +1,5 @@
 """Named presets: the config values each one changes from the defaults (`paper`), with the reason
-for each value beside it. `build_config` (dreaming_cli/config.py) applies them; a preset names
+for each value beside it. `build_config` (dreaming_cli/config/overrides.py) applies them; a preset names
 dotted keys, so a typo in one fails the first build (tests/test_config_cli.py builds every preset)."""
 from __future__ import annotations
 

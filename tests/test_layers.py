@@ -70,7 +70,11 @@ def graph() -> dict[str, set[str]]:
 
 
 def test_the_config_imports_only_the_foundation():
-    assert graph()["dreaming_cli.config"] <= FOUNDATION, graph()["dreaming_cli.config"] - FOUNDATION
+    edges = graph()
+    package = {name for name in edges if name == "dreaming_cli.config" or name.startswith("dreaming_cli.config.")}
+    assert len(package) == 4  # the package and its schema, overrides and migration
+    imported = set().union(*(edges[name] for name in package)) - package
+    assert imported <= FOUNDATION, imported - FOUNDATION
 
 
 def find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
@@ -104,7 +108,7 @@ def test_the_import_graph_has_no_cycle():
 
 def test_the_graph_is_read_from_the_real_modules():
     edges = graph()
-    assert "dreaming_cli.methods" in edges["dreaming_cli.config"]
+    assert "dreaming_cli.methods" in edges["dreaming_cli.config.schema"]
     assert "dreaming_cli.config" in edges["dreaming_cli.envs.registry"]
     assert "dreaming_cli.tasks" in edges["dreaming_cli.tasks.ur5_reach"]
     assert len(edges) > 60
