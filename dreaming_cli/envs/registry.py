@@ -145,8 +145,14 @@ def _user_infos() -> dict[str, TaskInfo]:
             raise user_tasks.TaskFileError(
                 f"user task {name!r} ({module.__name__}) has the name of a built-in task; give it "
                 "another NAME")
-        out[name.lower()] = _module_info(name.lower(), module, "user")
+        out[name.lower()] = _user_info(name.lower(), module)
     return out
+
+
+@functools.cache
+def _user_info(name: str, module) -> TaskInfo:
+    """Once per process: a task without `ACTION_DIM` is built to read it, and every lookup asks."""
+    return _module_info(name, module, "user")
 
 
 @functools.cache
